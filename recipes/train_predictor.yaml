@@ -1,0 +1,33 @@
+# Train the predictor G: (measurement x_t, held action) -> x_{t+1..t+20}, once per decision.
+# Used by hmpc.training.train_from_recipe (the `hmpc` CLI). kind, dataset and out_dir are
+# required; every other key is optional (defaults: hmpc.training.default_config) and unknown
+# keys are an error. Paths are relative to the working directory.
+kind: predictor
+dataset: data/dressing          # directory of chunk_*/ memory-mapped TensorDicts
+out_dir: outputs/train/predictor
+seed: 0                         # weight init and mini-batch order
+device: cpu
+model:
+  hidden_size: 50               # paper: 3 LSTM layers x 50 cells, linear head
+  num_layers: 3
+  input_std_floor: 1.0e-3       # smallest std of a measurement channel (its units)
+  target_std_floor: 1.0e-3      # smallest std of a measurement change (its units)
+split:                          # by trial; by_participant needs a `participant` entry
+  val_fraction: 0.1             # early stopping
+  test_fraction: 0.1            # held out for hmpc.metrics
+  by_participant: false
+  seed: 0                       # keep equal to the estimator's so both hold out the same trials
+optim:
+  lr: 1.0e-3                    # Adam
+  weight_decay: 0.0
+  batch_size: 32                # trials (decision-step sequences) per mini-batch
+  grad_clip: 1.0                # max gradient norm
+train:
+  max_epochs: 200
+  patience: 15                  # epochs without a better validation loss before stopping
+  min_delta: 0.0
+  resume: true                  # continue from out_dir/train_state.pt when the recipe matches
+log:
+  logger: wandb                 # offline run in out_dir/wandb; "none": only out_dir/log.jsonl
+  exp_name: predictor
+  progress: true                # tqdm bars

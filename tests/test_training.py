@@ -1,0 +1,322 @@
+"""Training loops, recipes, dataset handling and held-out metrics (hmpc.training, hmpc.metrics)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
+from synthetic_dressing import make_dataset
+from tensordict import TensorDict
+
+from hmpc.keys import (
+    ACTION,
+    FORCE_MAP,
+    MEASUREMENT,
+    PARTICIPANT,
+    STEPS_PER_DECISION,
+    VALID,
+)
+from hmpc.metrics import RidgeRegression, evaluate, run_predictor
+from hmpc.training import (
+    TARGET_MEASUREMENTS,
+    check_dataset,
+    dataset_fingerprint,
+    decision_steps,
+    default_config,
+    load_dataset,
+    load_recipe,
+    resolve_config,
+    split_trials,
+    train_estimator,
+    train_from_recipe,
+    train_predictor,
+)
+
+RECIPES = Path(__file__).resolve().parents[1] / "recipes"
+QUIET = {"logger": "none", "progress": False}
+TINY = {"hidden_size": 8, "num_layers": 1}
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_thread():
+    """Tiny recurrent ops are latency-bound: extra threads only spin (and stall on busy CPUs)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="module")
+def dataset() -> TensorDict:
+    return make_dataset(n_trials=96, n_blocks=6)
+
+
+# --- configuration and recipes -------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("config", "match"),
+    [
+        ({"optim": {"lrr": 1.0}}, "unknown config key 'optim.lrr'"),
+        ({"epochs": 3}, "unknown config key 'epochs'"),
+        ({"optim": {"batch_size": "32"}}, "'optim.batch_size' must be int"),
+        ({"train": {"resume": 1}}, "'train.resume' must be bool"),
+        ({"model": 3}, "'model' must be a mapping"),
+        ({"split": {"val_fraction": 0.0}}, "'split.val_fraction' has an invalid value"),
+        ({"split": {"val_fraction": 0.5, "test_fraction": 0.5}}, "must be < 1"),
+        ({"log": {"logger": "tensorboard"}}, "'log.logger' has an invalid value"),
+    ],
+)
+def test_bad_config_raises_naming_the_key(config, match):
+    with pytest.raises(ValueError, match=match):
+        resolve_config("estimator", config)
+
+
+def test_config_merges_over_defaults():
+    config = resolve_config("predictor", {"optim": {"lr": 1}, "train": {"max_epochs": 3}})
+    assert config["optim"]["lr"] == 1.0 and isinstance(config["optim"]["lr"], float)
+    assert config["train"]["max_epochs"] == 3
+    assert config["optim"]["batch_size"] == default_config("predictor")["optim"]["batch_size"]
+    assert (
+        config["model"]["target_std_floor"]
+        != default_config("estimator")["model"]["target_std_floor"]
+    )
+    with pytest.raises(ValueError, match="unknown model kind"):
+        default_config("policy")
+
+
+@pytest.mark.parametrize("kind", ["estimator", "predictor"])
+def test_shipped_recipes_are_complete_and_valid(kind):
+    recipe = load_recipe(RECIPES / f"train_{kind}.yaml")
+    assert recipe.pop("kind") == kind
+    assert {"dataset", "out_dir"} <= set(recipe)
+    recipe.pop("dataset"), recipe.pop("out_dir")
+    assert resolve_config(kind, recipe) == recipe  # valid, and nothing left to defaults
+    assert _key_paths(recipe) == _key_paths(default_config(kind))
+
+
+def _key_paths(tree: dict, prefix: str = "") -> set[str]:
+    paths = set()
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            paths |= _key_paths(value, f"{prefix}{key}.")
+        else:
+            paths.add(f"{prefix}{key}")
+    return paths
+
+
+def test_recipe_overrides_and_unknown_override(tmp_path):
+    recipe = load_recipe(
+        RECIPES / "train_estimator.yaml",
+        {"train.max_epochs": 2, "optim": {"lr": 0.01}, "log.progress": False},
+    )
+    assert recipe["train"]["max_epochs"] == 2 and recipe["train"]["patience"] == 15
+    assert recipe["optim"] == {**default_config("estimator")["optim"], "lr": 0.01}
+    assert recipe["log"]["progress"] is False
+    with pytest.raises(ValueError, match="unknown config key 'train.max_epoch'"):
+        train_from_recipe(RECIPES / "train_estimator.yaml", {"train.max_epoch": 2})
+
+
+# --- datasets ------------------------------------------------------------------------------
+def test_check_dataset_names_the_problem(dataset):
+    check_dataset(dataset)
+    with pytest.raises(ValueError, match="missing 'action'"):
+        check_dataset(dataset.exclude(ACTION))
+    with pytest.raises(ValueError, match="multiple of 20"):
+        check_dataset(dataset.apply(lambda x: x[:, :30] if x.ndim == 3 else x))
+    broken = dataset.clone()
+    broken[MEASUREMENT][1, 5, 2] = float("nan")
+    with pytest.raises(ValueError, match="valid trial 1 has NaN/inf in 'measurement'"):
+        check_dataset(broken)
+    assert torch.isnan(dataset[MEASUREMENT][0]).all() and not dataset[VALID][0]
+
+
+def test_split_trials_is_disjoint_deterministic_and_skips_invalid(dataset):
+    splits = split_trials(dataset, 0.1, 0.2, seed=0, by_participant=False)
+    valid = dataset[VALID].nonzero().squeeze(1)
+    joined = torch.cat(list(splits.values()))
+    assert len(joined) == len(joined.unique()) == len(valid)
+    assert torch.equal(joined.sort().values, valid)
+    assert len(splits["test"]) == round(0.2 * len(valid)) and len(splits["val"]) >= 1
+    again = split_trials(dataset, 0.1, 0.2, seed=0, by_participant=False)
+    assert all(torch.equal(splits[k], again[k]) for k in splits)
+    other = split_trials(dataset, 0.1, 0.2, seed=1, by_participant=False)
+    assert not torch.equal(splits["test"], other["test"])
+
+
+def test_split_by_participant_keeps_people_apart(dataset):
+    splits = split_trials(dataset, 0.2, 0.2, seed=0, by_participant=True)
+    people = {k: set(dataset[PARTICIPANT][v].tolist()) for k, v in splits.items()}
+    assert people["train"].isdisjoint(people["val"]) and people["train"].isdisjoint(people["test"])
+    assert people["val"].isdisjoint(people["test"]) and all(people.values())
+    with pytest.raises(ValueError, match="needs a 'participant' entry"):
+        split_trials(dataset.exclude(PARTICIPANT), 0.2, 0.2, seed=0, by_participant=True)
+
+
+def test_decision_steps_layout(dataset):
+    steps = decision_steps(dataset)
+    t = dataset[MEASUREMENT].shape[1]
+    assert steps.batch_size == (96, t // STEPS_PER_DECISION - 1)
+    assert torch.equal(steps[MEASUREMENT][3, 2], dataset[MEASUREMENT][3, 40])
+    assert torch.equal(steps[ACTION][3, 2], dataset[ACTION][3, 40])
+    assert torch.equal(steps[TARGET_MEASUREMENTS][3, 2], dataset[MEASUREMENT][3, 41:61])
+    moved = dataset.clone()
+    moved[ACTION][5, 23, 0] += 0.1
+    with pytest.raises(ValueError, match="trial 5: action is not held constant"):
+        decision_steps(moved)
+
+
+def test_load_dataset_from_memmap_chunks(dataset, tmp_path):
+    dataset[:50].memmap(tmp_path / "chunk_000")
+    extra = dataset[50:].clone()
+    extra["diagnostic"] = torch.zeros(46, 120, 2)  # keys training does not read are ignored
+    extra.memmap(tmp_path / "chunk_001")
+    loaded = load_dataset(tmp_path)
+    assert set(loaded.keys()) == {MEASUREMENT, FORCE_MAP, ACTION, VALID, PARTICIPANT}
+    for key in loaded.keys():  # exact, NaN of the invalid trials included
+        torch.testing.assert_close(loaded[key], dataset[key], rtol=0, atol=0, equal_nan=True)
+    assert dataset_fingerprint(loaded) == dataset_fingerprint(dataset)
+    changed = dataset.clone()
+    changed[FORCE_MAP][4, 7, 1] += 1e-3
+    assert dataset_fingerprint(changed) != dataset_fingerprint(dataset)
+    dataset[:4].apply(lambda x: x[:, :40] if x.ndim == 3 else x).memmap(tmp_path / "chunk_002")
+    with pytest.raises(ValueError, match="different trial lengths"):
+        load_dataset(tmp_path)
+    with pytest.raises(FileNotFoundError, match="no chunk_"):
+        load_dataset(tmp_path / "chunk_000")
+
+
+def test_ridge_regression_recovers_a_linear_map():
+    x = torch.randn(500, 13)
+    w = torch.randn(13, 37)
+    ridge = RidgeRegression.fit(x, x @ w + 0.5, penalty=1e-6)
+    torch.testing.assert_close(ridge.predict(x), x @ w + 0.5, atol=1e-3, rtol=1e-3)
+
+
+# --- learning end to end -------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def trained(dataset, tmp_path_factory):
+    out = tmp_path_factory.mktemp("fit")
+    common = {
+        "log": QUIET,
+        "optim": {"lr": 3e-3, "batch_size": 16},
+        "split": {"test_fraction": 0.2},
+    }
+    estimator = train_estimator({**common, "train": {"max_epochs": 60}}, dataset, out / "est")
+    predictor = train_predictor({**common, "train": {"max_epochs": 80}}, dataset, out / "pred")
+    return estimator, predictor, out
+
+
+def test_fit_beats_baselines_on_held_out_trials(trained, dataset):
+    estimator, predictor, out = trained
+    results = evaluate(estimator, predictor, dataset, out / "eval", n_plot_trials=2)
+    est, pred, composed = results["estimator"], results["predictor"], results["composed"]
+    # Estimator F: far below the all-zero map and clearly better than ridge regression.
+    assert est["model"]["total_force_mae_n"] < 0.2 * est["zero"]["total_force_mae_n"]
+    assert est["model"]["total_force_mae_n"] < 0.9 * est["ridge"]["total_force_mae_n"]
+    assert est["model"]["mean_taxel_mae_n"] < 0.3 * est["ridge"]["mean_taxel_mae_n"]
+    assert est["model"]["contact_accuracy"] > 2 * est["ridge"]["contact_accuracy"]
+    # Predictor G: well below persistence 0.2 s ahead, in force and in position.
+    for group in ("force", "position", "velocity"):
+        assert pred["model"][group]["0.2s"] < 0.6 * pred["persistence"][group]["0.2s"]
+    rmse = composed["force_map_rmse_n"]
+    assert rmse["model"] < 0.6 * rmse["persistence"] and rmse["model"] < rmse["constant_velocity"]
+    # Targets are computed from the numbers above, not asserted to hold.
+    for target in results["targets"].values():
+        assert target["holds"] == (target["value"] <= 0.5 * target["baseline_value"])
+    assert json.loads((out / "eval" / "metrics.json").read_text()) == results
+    report = (out / "eval" / "report.md").read_text()
+    assert report.count("hold") >= 2 and "| ridge |" in report
+    plots = sorted(p.name for p in (out / "eval" / "plots").iterdir())
+    assert len(plots) == 4 and all(p.endswith(".png") for p in plots)
+    assert all((out / "eval" / "plots" / p).stat().st_size > 5_000 for p in plots)
+
+
+def test_haptic_model_at_runtime_matches_training_layout(trained, dataset):
+    """The controller's estimate/forecast/commit protocol sees what G was trained on."""
+    estimator, predictor, _ = trained
+    model = load_haptic_model(estimator, predictor)
+    trials = dataset[torch.tensor([1, 2, 3])]
+    expected = run_predictor(model.predictor, decision_steps(trials))
+    state = model.initial_state(3)
+    with torch.no_grad():
+        for t in range(trials[MEASUREMENT].shape[1] - STEPS_PER_DECISION):
+            _, state = model.estimate(trials[MEASUREMENT][:, t], state)
+            if t % STEPS_PER_DECISION == 0:
+                actions = torch.stack([trials[ACTION][:, t], -trials[ACTION][:, t]], 1)
+                fc = model.forecast(trials[MEASUREMENT][:, t], state, actions, 20)
+                j = t // STEPS_PER_DECISION
+                torch.testing.assert_close(
+                    fc.measurements[:, 0], expected[:, j], atol=1e-4, rtol=1e-4
+                )
+                state = model.commit(state, fc, torch.zeros(3, dtype=torch.long))
+
+
+def test_checkpoints_carry_recipe_and_fingerprint(trained, dataset):
+    estimator, predictor, _ = trained
+    payload = read_checkpoint(estimator)
+    assert payload["recipe"]["kind"] == "estimator"
+    assert payload["recipe"]["split"]["test_fraction"] == 0.2
+    assert payload["dataset_fingerprint"] == dataset_fingerprint(dataset)
+    with pytest.raises(ValueError, match="not on this dataset"):
+        evaluate(estimator, None, make_dataset(n_trials=20, seed=5), estimator.parent / "x")
+
+
+# --- resuming, logging, recipes ------------------------------------------------------------
+def _weights(path: Path) -> dict:
+    return torch.load(path, weights_only=True)["state_dict"]
+
+
+def test_interrupted_run_resumes_to_the_same_result(dataset, tmp_path):
+    config = {"model": TINY, "log": QUIET, "train": {"max_epochs": 4, "patience": 50}}
+    straight = train_estimator(config, dataset, tmp_path / "straight")
+    first = train_estimator({**config, "train": {"max_epochs": 2}}, dataset, tmp_path / "resumed")
+    assert len((tmp_path / "resumed" / "log.jsonl").read_text().splitlines()) == 2
+    resumed = train_estimator(config, dataset, tmp_path / "resumed")
+    assert first == resumed
+    log = [
+        json.loads(line) for line in (tmp_path / "resumed" / "log.jsonl").read_text().splitlines()
+    ]
+    assert [r["epoch"] for r in log] == [1, 2, 3, 4]
+    a, b = _weights(straight), _weights(resumed)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    # A finished run is not trained again; a changed recipe is refused.
+    assert train_estimator(config, dataset, tmp_path / "resumed") == resumed
+    assert len((tmp_path / "resumed" / "log.jsonl").read_text().splitlines()) == 4
+    with pytest.raises(ValueError, match=r"recipe keys differ \['optim.lr'\]"):
+        train_estimator({**config, "optim": {"lr": 0.1}}, dataset, tmp_path / "resumed")
+    # train.resume=false starts over, with a fresh log.
+    fresh = {**config, "train": {"max_epochs": 1, "resume": False}}
+    train_estimator(fresh, dataset, tmp_path / "resumed")
+    assert len((tmp_path / "resumed" / "log.jsonl").read_text().splitlines()) == 1
+
+
+def test_early_stopping_stops_on_validation_loss(dataset, tmp_path):
+    config = {
+        "model": TINY,
+        "log": QUIET,
+        "optim": {"lr": 0.5},  # far too large: validation stops improving quickly
+        "train": {"max_epochs": 40, "patience": 2},
+    }
+    train_predictor(config, dataset, tmp_path)
+    log = [json.loads(line) for line in (tmp_path / "log.jsonl").read_text().splitlines()]
+    assert len(log) < 40
+    assert [r["improved"] for r in log[-2:]] == [False, False]
+    best = min(r["val_loss"] for r in log)
+    assert log[-1]["best_val_loss"] == best
+
+
+def test_wandb_offline_logging_and_recipe_entry_point(dataset, tmp_path):
+    dataset.memmap(tmp_path / "data" / "chunk_000")
+    recipe = load_recipe(RECIPES / "train_predictor.yaml")
+    recipe.update(dataset=str(tmp_path / "data"), out_dir=str(tmp_path / "out"))
+    (tmp_path / "recipe.yaml").write_text(yaml.safe_dump(recipe))
+    overrides = {"model": TINY, "train.max_epochs": 2, "log.progress": False}
+    path = train_from_recipe(tmp_path / "recipe.yaml", overrides)
+    assert path == tmp_path / "out" / "predictor.pt"
+    assert type(load_checkpoint(path, kind="predictor")).__name__ == "MeasurementPredictor"
+    runs = list((tmp_path / "out" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 1 and any(runs[0].rglob("*.wandb"))
+    assert len((tmp_path / "out" / "log.jsonl").read_text().splitlines()) == 2
