@@ -26,9 +26,9 @@ import time
 from collections.abc import Callable
 
 import torch
-from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor, load_haptic_model
 
 from hmpc.keys import ACTION_DIM, MEAS_DIM
+from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor, load_haptic_model
 
 
 def measure(fn: Callable[[], object], reps: int, warmup: int) -> dict:

@@ -4,18 +4,6 @@ from __future__ import annotations
 
 import pytest
 import torch
-from hmpc.modules import (
-    FORCE_MAP_NORMALIZED,
-    ForceMapEstimator,
-    Forecast,
-    HapticModel,
-    MeasurementPredictor,
-    Normalizer,
-    load_checkpoint,
-    load_haptic_model,
-    read_checkpoint,
-    save_checkpoint,
-)
 from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
@@ -32,6 +20,18 @@ from hmpc.keys import (
     PREDICTED_MEASUREMENTS,
     PREDICTOR_C,
     PREDICTOR_H,
+)
+from hmpc.modules import (
+    FORCE_MAP_NORMALIZED,
+    ForceMapEstimator,
+    Forecast,
+    HapticModel,
+    MeasurementPredictor,
+    Normalizer,
+    load_checkpoint,
+    load_haptic_model,
+    read_checkpoint,
+    save_checkpoint,
 )
 
 

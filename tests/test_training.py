@@ -8,7 +8,6 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
-from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
 from synthetic_dressing import make_dataset
 from tensordict import TensorDict
 
@@ -21,6 +20,7 @@ from hmpc.keys import (
     VALID,
 )
 from hmpc.metrics import RidgeRegression, evaluate, run_predictor
+from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
 from hmpc.training import (
     TARGET_MEASUREMENTS,
     check_dataset,

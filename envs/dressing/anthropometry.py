@@ -73,7 +73,7 @@ class Anthropometry:
     def sample(
         cls, generator: torch.Generator, pose_jitter: float = 0.0
     ) -> Anthropometry:
-        """Draws a participant uniformly from ``ANTHROPOMETRY_RANGES``; jitters the fist position."""
+        """Draws a participant uniformly from ``ANTHROPOMETRY_RANGES``; jitters the fist."""
         u = torch.rand(len(ANTHROPOMETRY_RANGES) + 3, generator=generator, dtype=torch.float64)
         values = {
             name: lo + (hi - lo) * float(u[i])

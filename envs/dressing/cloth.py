@@ -13,10 +13,10 @@ Pinched vertices are kinematic (inverse mass 0): the force the garment exerts on
 the sum of the reactions of every constraint that touches them, plus their own weight.
 
 Layout: cloth state is vertex-major, ``(V, B, 3)``, at the API. Inside a step the solver works
-on its three components, each a contiguous ``(V, B)`` tensor: every vertex op is then a run over
-the B envs, and lengths and dot products are plain arithmetic on the same elements, so that
-``torch.compile`` fuses each phase into one vectorised loop (a reduction over a trailing 3 is
-far slower, compiled or not).
+component-major, ``(3, V, B)``: every vertex op is a contiguous run over the B envs, and lengths
+and dot products are plain arithmetic on the three component planes, which ``torch.compile``
+fuses into one vectorised loop per phase (reducing over a trailing dim of 3 is several times
+slower, compiled or eager).
 
 A colour is projected per vertex rather than per constraint: each vertex reads its partner in
 the colour (a gather), computes the constraint's ``lambda * n`` from its own side and moves by
@@ -24,19 +24,21 @@ its own inverse mass. Both ends compute the same update with opposite sign, so t
 Gauss-Seidel sweep without a scatter, and since almost every vertex is in every colour the
 duplicated length costs little.
 
-``SolverConfig.compile`` (default) compiles one substep with inductor (C++ on CPU, needs a C++
-compiler) on first use per shape, and raises if that fails; ``compile=False`` runs the same
-function eagerly.
+``SolverConfig.compile`` (the default) compiles one substep, and the end-of-step outputs, with
+inductor (C++ on CPU, so it needs a C++ compiler) the first time a shape is seen, about 30 s on
+two cores, and raises if that fails; ``compile=False`` runs the same functions eagerly.
 """
 
 from __future__ import annotations
 
 import types
 from collections.abc import Callable, Sequence
+from contextlib import nullcontext
 from dataclasses import dataclass
 from typing import NamedTuple
 
 import torch
+
 from hmpc.envs.dressing.garment import SleeveMesh
 
 Vec3 = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # x, y, z components of one field
@@ -52,7 +54,7 @@ class SolverConfig:
     gravity: float = 9.81
     max_speed: float = 5.0  # m/s: above this a vertex has diverged
     max_penetration: float = 0.02  # m: deeper than this inside the arm has diverged
-    compile: bool = True  # torch.compile the substep (about 4x faster on CPU); raises on failure
+    compile: bool = True  # torch.compile the substep (see the module doc); raises on failure
 
     def __post_init__(self) -> None:
         if self.substeps < 1 or self.iterations < 1:
@@ -132,55 +134,54 @@ class _Sweep(NamedTuple):
     """
 
     partner: torch.Tensor  # (K, V) long: the other end of v's constraint in colour k
-    rest: torch.Tensor  # (K, V, 1) rest length
-    denom: torch.Tensor  # (K, V, 1) w_a + w_b + compliance / h^2
-    weight: torch.Tensor  # (K, V, 1) v's own inverse mass (0 when pinched or untouched)
+    coef: torch.Tensor  # (3, K, V, 1): rest length, w_a + w_b + compliance / h^2, own weight
     grasp_partner: torch.Tensor  # (K, G) long
-    grasp_rest: torch.Tensor  # (K, G, 1)
-    grasp_denom: torch.Tensor  # (K, G, 1)
-    react: torch.Tensor  # (K, G, 1) 1 where pinched vertex g is an end in colour k
+    grasp_coef: torch.Tensor  # (3, K, G, 1): rest, denominator, 1 where g is an end in colour k
     touches_grasp: tuple[bool, ...]  # (K,) whether colour k reacts on the gripper at all
 
 
-def _substep(x: Vec3, v: Vec3, force: Vec3, torque: Vec3, contact: Vec3, grasp_from: Vec3,
-             grasp_to: Vec3, gripper_from: Vec3, gripper_to: Vec3, s: torch.Tensor | float,
-             h: torch.Tensor | float, decay: torch.Tensor | float, fall: torch.Tensor,
-             thickness: torch.Tensor | float, friction: torch.Tensor | float,
-             free: torch.Tensor, grasp_index: torch.Tensor, sweep: _Sweep, cap_a: torch.Tensor,
-             cap_b: torch.Tensor, cap_r: torch.Tensor,
-             iterations: int) -> tuple[Vec3, Vec3, Vec3, Vec3, Vec3]:
+def _substep(x: torch.Tensor, v: torch.Tensor, contact: torch.Tensor, force: torch.Tensor,
+             torque: torch.Tensor, grasp: torch.Tensor, gripper: torch.Tensor,
+             s: torch.Tensor | float, scalars: torch.Tensor | Sequence[float],
+             fall: torch.Tensor, free: torch.Tensor, grasp_index: torch.Tensor, sweep: _Sweep,
+             capsules: torch.Tensor, iterations: int) -> tuple[torch.Tensor, ...]:
     """One XPBD substep, a pure function of its inputs so that it compiles as one graph.
 
-    Fields are component triples: x, v, contact (V, B), grasp targets (G, B), gripper origin,
-    force, torque (B,). ``s`` is the substep's end as a fraction of the step, ``fall`` gravity
-    times h on the free vertices (3, V, 1). Returns the new x, v and the accumulators force,
-    torque (sum of lambda * n on the gripper) and contact (sum of -dx of the collision pass).
+    Component-major fields: x, v, contact (3, V, B); force, torque (3, B) accumulators of
+    lambda * n on the gripper; grasp (2, 3, G, B) and gripper (2, 3, B) the pinched targets and
+    the gripper origin at the start and end of the step, ``s`` this substep's end as a fraction
+    of it; scalars h, decay, contact thickness, friction; ``fall`` (3, V, 1) gravity * h on the
+    free vertices; capsules (7, C, B) ends a, b and radius. Returns new x, v, contact (sum of the
+    collision pass's -dx), force, torque. Few, packed arguments keep the per-call cost down.
     """
-    target = tuple(grasp_from[i] + s * (grasp_to[i] - grasp_from[i]) for i in _XYZ)
-    origin = [gripper_from[i] + s * (gripper_to[i] - gripper_from[i]) for i in _XYZ]
-    arm = [target[i] - origin[i] for i in _XYZ]  # pinched vertices sit at their targets
-    x_prev = x
-    v = tuple(v[i] * decay + fall[i] for i in _XYZ)
-    x = tuple((x[i] + v[i] * h).index_copy(0, grasp_index, target[i]) for i in _XYZ)
+    h, decay, thickness, friction = scalars
+    target = [grasp[0, i] + s * (grasp[1, i] - grasp[0, i]) for i in _XYZ]
+    origin = [gripper[0, i] + s * (gripper[1, i] - gripper[0, i]) for i in _XYZ]
+    x_prev = x.unbind(0)
+    v = [vi * decay + fi for vi, fi in zip(v.unbind(0), fall.unbind(0), strict=True)]
+    x = [(x_prev[i] + v[i] * h).index_copy(0, grasp_index, target[i]) for i in _XYZ]
+    rest, denom, weight = sweep.coef.unbind(0)
+    grasp_rest, grasp_denom, react = sweep.grasp_coef.unbind(0)
+    reaction = [torch.zeros_like(target[0])] * 3  # sum over colours of +lambda * grad_g C
     for _ in range(iterations):
         for k, touches in enumerate(sweep.touches_grasp):
             if touches:
-                # Reaction on each kinematic end g: +lambda * grad_g C, the same arithmetic as
-                # below on the G pinched rows (cheaper than gathering from the full sweep).
+                # Reaction on each kinematic end g: the same arithmetic as below on the G
+                # pinched rows only (cheaper than gathering them from the full sweep).
                 d = [target[i] - x[i].index_select(0, sweep.grasp_partner[k]) for i in _XYZ]
                 length = _dot(d, d).sqrt().clamp_min(1e-9)
-                f = (sweep.grasp_rest[k] - length) / (length * sweep.grasp_denom[k])
-                ln = [d[i] * f * sweep.react[k] for i in _XYZ]
-                tq = _cross(arm, ln)
-                force = tuple(force[i] + ln[i].sum(0) for i in _XYZ)
-                torque = tuple(torque[i] + tq[i].sum(0) for i in _XYZ)
+                f = (grasp_rest[k] - length) / (length * grasp_denom[k])
+                reaction = [reaction[i] + d[i] * f * react[k] for i in _XYZ]
             d = [x[i] - x[i].index_select(0, sweep.partner[k]) for i in _XYZ]
             length = _dot(d, d).sqrt().clamp_min(1e-9)
             # lambda * grad_v C = d * f, with lambda = -C / (w_a + w_b + compliance / h^2)
-            f = (sweep.rest[k] - length) / (length * sweep.denom[k])
-            x = tuple(x[i] + sweep.weight[k] * (d[i] * f) for i in _XYZ)
+            f = (rest[k] - length) / (length * denom[k])
+            x = [x[i] + weight[k] * (d[i] * f) for i in _XYZ]
+    arm = [target[i] - origin[i] for i in _XYZ]  # pinched vertices sit at their targets
+    force = force + torch.stack([r.sum(0) for r in reaction])
+    torque = torque + torch.stack([t.sum(0) for t in _cross(arm, reaction)])
     # Collision with Coulomb friction against the static arm.
-    sdf, normal = _capsule_sdf(x, cap_a, cap_b, cap_r)
+    sdf, normal = _capsule_sdf(x, capsules[0:3], capsules[3:6], capsules[6])
     depth = (thickness - sdf).clamp_min(0.0) * free
     pushed = [x[i] + depth * normal[i] for i in _XYZ]
     # Cancel tangential slip up to mu * normal push.
@@ -191,37 +192,48 @@ def _substep(x: Vec3, v: Vec3, force: Vec3, torque: Vec3, contact: Vec3, grasp_f
     limit = friction * depth
     factor = torch.where(slip_norm <= limit, torch.ones_like(limit), limit / slip_norm)
     factor = factor * (depth > 0).to(depth.dtype)
-    x_new = tuple(pushed[i] - factor * slip_t[i] for i in _XYZ)
-    contact = tuple(contact[i] - (x_new[i] - x[i]) for i in _XYZ)
-    v = tuple((x_new[i] - x_prev[i]) / h for i in _XYZ)
-    return x_new, v, force, torque, contact
+    x_new = [pushed[i] - factor * slip_t[i] for i in _XYZ]
+    contact = contact - torch.stack([x_new[i] - x[i] for i in _XYZ])
+    v_new = torch.stack([(x_new[i] - x_prev[i]) / h for i in _XYZ])
+    return torch.stack(x_new), v_new, contact, force, torque
+
+
+def _finish(x: torch.Tensor, v: torch.Tensor, contact: torch.Tensor, capsules: torch.Tensor,
+            scale: torch.Tensor, limits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The step's contact force (V, B, 3) and divergence flags (B,).
+
+    ``contact`` (3, V, B) is the sum of the collision passes' -dx, ``scale`` (V,) is m / (n h^2),
+    x, v (3, V, B) are the final state and ``limits`` holds max_speed^2 and -max_penetration.
+    """
+    finite = torch.isfinite(x).all(0).all(0) & torch.isfinite(v).all(0).all(0)
+    fast = _dot(v, v).amax(0) > limits[0]
+    sdf, _ = _capsule_sdf(torch.nan_to_num(x), capsules[0:3], capsules[3:6], capsules[6])
+    deep = sdf.amin(0) < limits[1]
+    contact = (contact * scale[:, None]).movedim(0, -1).contiguous()
+    return contact, ~finite | fast | deep
 
 
 _COMPILED: dict[tuple, Callable[..., tuple]] = {}
 
 
-def _compiled_substep(key: tuple) -> tuple[Callable[..., tuple], bool]:
-    """The substep compiled for one shape signature (lazily, once per process); and whether new.
+def _compiled(fn: Callable[..., tuple], key: tuple) -> Callable[..., tuple]:
+    """fn compiled for one shape signature, once per process (compiling on its first call).
 
     Each signature gets its own copy of the code object: dynamo keeps its compilations per code
     object and, with fullgraph, raises past ``recompile_limit`` (8) of them, which a test run
     over many batch sizes would reach; a private copy also keeps the per-call guard check short.
     """
-    fn = _COMPILED.get(key)
-    if fn is not None:
-        return fn, False
-    code = types.FunctionType(_substep.__code__.replace(), _substep.__globals__,
-                              _substep.__name__, _substep.__defaults__)
+    key = (fn.__name__, *key)
+    compiled = _COMPILED.get(key)
+    if compiled is not None:
+        return compiled
+    code = types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__,
+                              fn.__defaults__)
     # Partner indices are built in range by the solver: skip inductor's per-load bounds check.
-    fn = torch.compile(code, fullgraph=True, dynamic=False,
-                       options={"assert_indirect_indexing": False})
-    _COMPILED[key] = fn
-    return fn, True
-
-
-def _components(t: torch.Tensor) -> Vec3:
-    """(..., 3) -> three contiguous (...) tensors."""
-    return t[..., 0].contiguous(), t[..., 1].contiguous(), t[..., 2].contiguous()
+    compiled = torch.compile(code, fullgraph=True, dynamic=False,
+                             options={"assert_indirect_indexing": False, "size_asserts": False})
+    _COMPILED[key] = compiled
+    return compiled
 
 
 class ClothSolver:
@@ -256,11 +268,13 @@ class ClothSolver:
         self.grasp_weight = float(mesh.mass[mesh.grasp].sum())
         self.gravity = torch.tensor([0.0, 0.0, -cfg.gravity], device=self.device, dtype=dtype)
         self._free = (~grasped).to(dtype)[:, None]  # (V, 1)
+        self._limits = torch.tensor([cfg.max_speed**2, -cfg.max_penetration], device=self.device,
+                                    dtype=dtype)
         self._build_sweep(mesh)
         self._sweep_h2: tuple[float, _Sweep] | None = None
 
     def _build_sweep(self, mesh: SleeveMesh) -> None:
-        """Per-vertex tables of the colours (see ``_Sweep``); the denominators wait for h."""
+        """Per-vertex (K, V) tables of the colours (see ``_Sweep``)."""
         V, K = mesh.n_vertices, len(mesh.colors)
         dev, dt = self.device, self.dtype
         partner = torch.arange(V, device=dev).repeat(K, 1)
@@ -285,18 +299,21 @@ class ClothSolver:
                 weight[k, u] = self.inv_mass[u]
             touches.append(bool(self.grasped[a].any() or self.grasped[b].any()))
         touched = partner != torch.arange(V, device=dev)
-        g = self.grasp_index
-        self._tables = dict(
-            partner=partner, rest=rest[..., None], weight=weight[..., None],
-            grasp_partner=partner[:, g].contiguous(), grasp_rest=rest[:, g, None].contiguous(),
-            react=(touched & self.grasped)[:, g, None].to(dt), touches_grasp=tuple(touches))
-        self._wsum, self._compliance = wsum[..., None], comp[..., None]
+        react = (touched & self.grasped)[:, self.grasp_index].to(dt)
+        self._partner, self._touches = partner, tuple(touches)
+        self._rest, self._weight, self._react = rest, weight, react
+        self._wsum, self._compliance = wsum, comp
 
     def _sweep(self, h2: float) -> _Sweep:
+        """The sweep's tables for substep length h (cached: the denominators depend on h^2)."""
         if self._sweep_h2 is None or self._sweep_h2[0] != h2:
+            g = self.grasp_index
             denom = self._wsum + self._compliance / h2
-            grasp_denom = denom[:, self.grasp_index].contiguous()
-            self._sweep_h2 = (h2, _Sweep(denom=denom, grasp_denom=grasp_denom, **self._tables))
+            coef = torch.stack([self._rest, denom, self._weight])[..., None]
+            grasp_coef = torch.stack([self._rest[:, g], denom[:, g], self._react])[..., None]
+            sweep = _Sweep(self._partner, coef, self._partner[:, g].contiguous(), grasp_coef,
+                           self._touches)
+            self._sweep_h2 = (h2, sweep)
         return self._sweep_h2[1]
 
     def step(self, x: torch.Tensor, v: torch.Tensor, grasp_from: torch.Tensor,
@@ -315,48 +332,39 @@ class ClothSolver:
         decay = float(torch.exp(torch.tensor(-cfg.damping * h)))
         V, B = x.shape[:2]
         sweep = self._sweep(h2)
-        xs, vs = _components(x), _components(v)
-        ends = [_components(t) for t in (grasp_from, grasp_to, gripper_from, gripper_to)]
-        zeros = lambda *shape: tuple(x.new_zeros(shape) for _ in range(3))  # noqa: E731
-        force, torque, contact = zeros(B), zeros(B), zeros(V, B)
+        cm = lambda t: t.movedim(-1, 0).contiguous()  # noqa: E731  (..., 3) -> (3, ...)
+        xs, vs, contact = cm(x), cm(v), x.new_zeros(3, V, B)
+        force, torque = x.new_zeros(3, B), x.new_zeros(3, B)
+        grasp = torch.stack([cm(grasp_from), cm(grasp_to)])
+        gripper = torch.stack([cm(gripper_from), cm(gripper_to)])
+        a, b, r = colliders._component_major()
+        capsules = torch.cat([a, b, r[None]])  # (7, C, B)
         fall = self.gravity[:, None, None] * (h * self._free)  # (3, V, 1)
-        cap = colliders._component_major()
-        scalars: list[torch.Tensor] | list[float] = [h, decay, cfg.contact_thickness,
-                                                     self.friction]
+        scalars: torch.Tensor | list[float] = [h, decay, cfg.contact_thickness, self.friction]
         fractions: list[torch.Tensor] | list[float] = [k / n for k in range(1, n + 1)]
-        substep, first = _substep, False
+        substep, finish, strict = _substep, _finish, nullcontext()
         if cfg.compile:
             # 0-d tensors, not Python floats, so that a new dt, damping or friction (or the
             # next substep) reuses the compiled kernels instead of specialising on the value.
-            scalars = list(torch.tensor(scalars, device=x.device, dtype=x.dtype).unbind())
+            scalars = torch.tensor(scalars, device=x.device, dtype=x.dtype)
             fractions = list(torch.tensor(fractions, device=x.device, dtype=x.dtype).unbind())
-            key = (V, B, grasp_from.shape[0], cap[0].shape[1], x.device, x.dtype,
+            key = (V, B, grasp_from.shape[0], capsules.shape[1], x.device, x.dtype,
                    torch.get_num_threads(), sweep.touches_grasp, cfg.iterations)
-            substep, first = _compiled_substep(key)
-        h_, decay_, thickness, friction = scalars
-        for s in fractions:
-            args = (xs, vs, force, torque, contact, *ends, s, h_, decay_, fall, thickness,
-                    friction, self._free, self.grasp_index, sweep, *cap, cfg.iterations)
-            if first:
-                # Compilation happens here: make any failure raise rather than run eagerly.
-                with torch._dynamo.config.patch(suppress_errors=False):
-                    xs, vs, force, torque, contact = substep(*args)
-                first = False
-            else:
-                xs, vs, force, torque, contact = substep(*args)
-        x.copy_(torch.stack(xs, -1))
-        v.copy_(torch.stack(vs, -1))
+            substep, finish = _compiled(_substep, key), _compiled(_finish, key)
+            # Compiling happens in the first call: make a failure raise, never run eagerly.
+            strict = torch._dynamo.config.patch(suppress_errors=False)
+        with strict:
+            for s in fractions:
+                xs, vs, contact, force, torque = substep(
+                    xs, vs, contact, force, torque, grasp, gripper, s, scalars, fall,
+                    self._free, self.grasp_index, sweep, capsules, cfg.iterations)
+            contact, diverged = finish(xs, vs, contact, capsules, self.mass / (n * h2),
+                                       self._limits)
+        x.copy_(xs.movedim(0, -1))
+        v.copy_(vs.movedim(0, -1))
         scale = 1.0 / (n * h2)
-        force = torch.stack(force, -1) * scale
-        torque = torch.stack(torque, -1) * scale
+        force = (force * scale).T.contiguous()
+        torque = (torque * scale).T.contiguous()
         # Weight of the pinched patch hangs on the gripper directly.
         force[:, 2] -= self.grasp_weight * cfg.gravity
-        contact = torch.stack(contact, -1) * (self.mass[:, None, None] / (n * h2))
-        return StepResult(force, torque, contact, self._diverged(x, v, colliders))
-
-    def _diverged(self, x: torch.Tensor, v: torch.Tensor, colliders: Colliders) -> torch.Tensor:
-        finite = torch.isfinite(x).all(-1).all(0) & torch.isfinite(v).all(-1).all(0)
-        fast = (v * v).sum(-1).amax(0) > self.cfg.max_speed**2
-        sdf, _ = colliders.signed_distance(torch.nan_to_num(x))
-        deep = sdf.amin(0) < -self.cfg.max_penetration
-        return ~finite | fast | deep
+        return StepResult(force, torque, contact, diverged)

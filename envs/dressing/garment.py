@@ -26,15 +26,15 @@ class GarmentConfig:
 
     opening_radius: float = 0.11  # armhole: ~0.69 m circumference
     cuff_radius: float = 0.075
-    length: float = 0.45
+    length: float = 0.38
     n_around: int = 24  # multiple of 4 (bending colours)
-    n_rings: int = 21
+    n_rings: int = 19
     areal_density: float = 0.12  # kg/m^2 (120 g/m^2 woven cotton-poly)
     stretch_compliance: float = 0.0  # woven fabric: as stiff as the solver allows
-    shear_compliance: float = 1e-4
-    bend_compliance: float = 2e-2
+    shear_compliance: float = 0.05  # woven fabric shears easily (trellising)
+    bend_compliance: float = 0.3  # folds and bunches at low force
     hem_bend_compliance: float = 1e-4  # the stitched hem at the opening keeps the rim round
-    friction: float = 0.5  # Coulomb coefficient against skin (0.4-0.65)
+    friction: float = 0.4  # Coulomb coefficient against skin (0.4-0.65)
     # The gripper pinches the rim's top arc (this many rim vertices each side of the top one)
     # and the fabric just behind it: holding an arc, not a point, fixes the opening's orientation
     # so that it faces the fist instead of tipping back under the sleeve's weight.
@@ -157,7 +157,8 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
     rim = vid(torch.zeros(na, dtype=torch.long), torch.arange(na))
     rim_arc = torch.arange(-cfg.grasp_half_width, cfg.grasp_half_width + 1)
     behind = torch.arange(-cfg.grasp_half_width + 1, cfg.grasp_half_width)
-    grasp = torch.cat([vid(torch.zeros_like(rim_arc), rim_arc), vid(torch.ones_like(behind), behind)])
+    grasp = torch.cat([vid(torch.zeros_like(rim_arc), rim_arc),
+                       vid(torch.ones_like(behind), behind)])
     return SleeveMesh(
         rest_positions=pos,
         mass=mass,

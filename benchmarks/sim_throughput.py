@@ -1,0 +1,98 @@
+"""Simulator throughput: env steps per second and simulated seconds per wall second.
+
+For each batch size B it times ``DressingEnv.step`` (full_arm start, straight pull, the physics
+of the shipped defaults) with the compiled solver and, as the in-run baseline, the eager one;
+then runs one process per core to measure the machine's combined throughput. Prints JSON with
+the median and spread (min/max over repetitions) of each measurement.
+
+    python benchmarks/sim_throughput.py [--batch 1 8 32 128] [--reps 5] [--steps 10]
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing as mp
+import os
+import statistics
+import time
+
+import torch
+
+from hmpc import keys
+from hmpc.envs import DressingConfig, DressingEnv
+
+
+def time_env(batch: int, compiled: bool, steps: int, reps: int, device: str) -> list[float]:
+    """Seconds per env step, one value per repetition (after one warm-up repetition)."""
+    torch.set_num_threads(1)
+    base = DressingConfig(scenario="full_arm")
+    cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, compile=compiled))
+    env = DressingEnv(cfg, batch_size=batch, device=device)
+    td = env.reset()
+    action = torch.zeros(batch, keys.ACTION_DIM, device=device)
+    action[:, 0] = 0.1
+    out = []
+    for r in range(reps + 1):
+        if device == "cuda":
+            torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            td[keys.ACTION] = action
+            td = env.step(td)["next"]
+        if device == "cuda":
+            torch.cuda.synchronize()
+        if r > 0:  # the first repetition pays for compilation
+            out.append((time.perf_counter() - t0) / steps)
+    return out
+
+
+def summary(per_step: list[float], batch: int, procs: int = 1) -> dict:
+    sps = [batch * procs / s for s in per_step]
+    return {
+        "env_steps_per_s": {"median": statistics.median(sps), "min": min(sps), "max": max(sps)},
+        "sim_s_per_wall_s": {"median": statistics.median(sps) * keys.CONTROL_DT,
+                             "min": min(sps) * keys.CONTROL_DT, "max": max(sps) * keys.CONTROL_DT},
+    }
+
+
+def _worker(args: tuple) -> list[float]:
+    return time_env(*args)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, nargs="+", default=[1, 8, 32, 128])
+    p.add_argument("--reps", type=int, default=5)
+    p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--eager-max-batch", type=int, default=32,
+                   help="largest B for the (slow) eager baseline")
+    args = p.parse_args()
+    devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
+    cores = os.cpu_count() or 1
+    results = []
+    for device in devices:
+        for b in args.batch:
+            row = {"device": device, "batch": b}
+            compiled = time_env(b, True, args.steps, args.reps, device)
+            row["compiled"] = summary(compiled, b)
+            if b <= args.eager_max_batch:
+                eager = time_env(b, False, args.steps, args.reps, device)
+                row["eager"] = summary(eager, b)
+                row["speedup_compiled_vs_eager"] = statistics.median(eager) / statistics.median(
+                    compiled)
+            if device == "cpu" and cores > 1:
+                with mp.get_context("spawn").Pool(cores) as pool:
+                    per = pool.map(_worker, [(b, True, args.steps, args.reps, device)] * cores)
+                # Every process ran the same repetitions concurrently: combine rep by rep.
+                combined = [max(s) for s in zip(*per, strict=True)]
+                row[f"compiled_{cores}_procs"] = summary(combined, b, cores)
+            results.append(row)
+            print(json.dumps(row), flush=True)
+    print(json.dumps({"target_sim_s_per_wall_s": {"cpu_2_cores": 10, "gpu": 500},
+                      "results": results}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,223 @@
+"""Self-supervised data collection: random actions at 5 Hz in the ``random`` scenario.
+
+No reward and no goal (paper Sec. III): each trial starts at a random pose in front of a random
+participant's fist and a new random action is drawn every 0.2 s. Half the draws are one of the
+planner's 28 candidates (perturbed), half are uniform over a box around them, so the data covers
+the candidates and the velocities and yaw changes around them.
+
+Storage: ``out_dir/chunk_00000/ ...`` — one memory-mapped TensorDict per chunk of trials, in
+the format `hmpc.training.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
+written to a temporary folder and renamed when complete, so an interrupted job loses at most
+the chunks in flight; rerunning the same command skips finished chunks and, because chunk
+``i`` is seeded
+with ``seed + i``, produces the same dataset as an uninterrupted run. A trial that diverged
+(``sim_error``), left the workspace or hit the collection force limit is marked invalid and
+counted by reason; it is never part of the clean data.
+
+Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
+``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
+``anthropometry`` (8 lengths, `ANTHROPOMETRY_RANGES` order).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import shutil
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from hmpc import keys
+from hmpc.candidates import CandidateSet
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
+
+COLLECT_KEYS = {"out_dir", "trials", "trials_per_chunk", "workers", "steps", "seed", "device",
+                "candidate_fraction", "perturbation", "uniform_low", "uniform_high",
+                "candidates", "env", "progress"}
+EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, "out_of_reach")
+
+
+class RandomDecisionPolicy:
+    """Draws a new random action every ``hold`` steps and repeats it in between."""
+
+    def __init__(self, candidates: torch.Tensor, cfg: dict[str, Any], batch: int,
+                 generator: torch.Generator, hold: int = keys.STEPS_PER_DECISION):
+        self.candidates, self.cfg, self.batch, self.g, self.hold = (
+            candidates, cfg, batch, generator, hold)
+        self.low = torch.tensor(cfg["uniform_low"])
+        self.high = torch.tensor(cfg["uniform_high"])
+        self.t = 0
+        self.action = torch.zeros(batch, keys.ACTION_DIM)
+
+    def draw(self) -> torch.Tensor:
+        n = self.batch
+        pick = torch.randint(len(self.candidates), (n,), generator=self.g)
+        cand = self.candidates[pick] + self.cfg["perturbation"] * torch.randn(
+            n, keys.ACTION_DIM, generator=self.g) * torch.tensor([1.0, 1.0, 1.0, 0.1])
+        uni = self.low + (self.high - self.low) * torch.rand(n, keys.ACTION_DIM, generator=self.g)
+        use_cand = torch.rand(n, 1, generator=self.g) < self.cfg["candidate_fraction"]
+        a = torch.where(use_cand, cand, uni)
+        a[:, 0] = a[:, 0].clamp_min(0.0)  # the +X hemisphere, like the planner's set
+        return a
+
+    def __call__(self) -> torch.Tensor:
+        if self.t % self.hold == 0:
+            self.action = self.draw()
+        self.t += 1
+        return self.action
+
+
+def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
+    """Simulates chunk ``index`` (seed ``cfg['seed'] + index``) and writes it atomically."""
+    torch.set_num_threads(1)
+    out = Path(cfg["out_dir"])
+    final, tmp = out / f"chunk_{index:05d}", out / f".tmp_chunk_{index:05d}"
+    seed = int(cfg["seed"]) + index
+    n = min(cfg["trials_per_chunk"], cfg["trials"] - index * cfg["trials_per_chunk"])
+    env_cfg = DressingConfig.from_dict({"scenario": "random", "randomize_participant": True,
+                                        **cfg.get("env", {})})
+    env = DressingEnv(env_cfg, batch_size=n, device=cfg["device"], seed=seed)
+    generator = torch.Generator().manual_seed(seed)
+    candidates = CandidateSet.from_config(cfg["candidates"]).actions
+    policy = RandomDecisionPolicy(candidates, cfg, n, generator)
+    T = cfg["steps"]
+    rec = {k: [] for k in (keys.MEASUREMENT, keys.FORCE_MAP, keys.ACTION, keys.PROGRESS,
+                           keys.ARM_IN_SLEEVE, keys.PART_FORCE)}
+    ended = {r: torch.zeros(n, dtype=torch.bool) for r in EXCLUSION_REASONS}
+    td = env.reset()
+    t0 = time.perf_counter()
+    for _ in range(T):
+        action = policy()
+        for k in (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE,
+                  keys.PART_FORCE):
+            rec[k].append(td[k].cpu())
+        rec[keys.ACTION].append(action)
+        td[keys.ACTION] = action.to(env.device)
+        td = env.step(td)["next"]
+        for r in EXCLUSION_REASONS:
+            ended[r] |= td[r][:, 0].cpu()
+    wall = time.perf_counter() - t0
+    data = TensorDict({k: torch.stack(v, 1) for k, v in rec.items()}, batch_size=[n])
+    # The first reason that ended a trial is the one it is counted under.
+    reason = torch.full((n,), -1)
+    for i, r in reversed(list(enumerate(EXCLUSION_REASONS))):
+        reason[ended[r]] = i
+    data[keys.VALID] = reason < 0
+    data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
+    data["anthropometry"] = torch.tensor(
+        [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in env.participants],
+        dtype=torch.float32)
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    data.memmap(tmp)
+    meta = {
+        "chunk": index, "seed": seed, "trials": n, "steps": T, "wall_s": wall,
+        "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
+        "env": _jsonable(dataclasses.asdict(env_cfg)),
+        "participants": [dataclasses.asdict(p) for p in env.participants],
+        **provenance(),
+    }
+    (tmp / "collection.json").write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, final)
+    return meta
+
+
+def _jsonable(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {k: _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    return x
+
+
+def provenance() -> dict[str, Any]:
+    import tensordict
+    import torchrl
+
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, check=False).stdout.strip()
+    except OSError:
+        rev = ""
+    return {"versions": {"torch": torch.__version__, "torchrl": torchrl.__version__,
+                         "tensordict": tensordict.__version__, "python": platform.python_version()},
+            "git_revision": rev or "unknown"}
+
+
+def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    unknown = set(cfg) - COLLECT_KEYS
+    if unknown:
+        raise ValueError(f"unknown collect config key(s) {sorted(unknown)}; "
+                         f"expected some of {sorted(COLLECT_KEYS)}")
+    for k in ("trials", "trials_per_chunk", "workers", "steps"):
+        if int(cfg[k]) < 1:
+            raise ValueError(f"collect.{k} must be >= 1, got {cfg[k]}")
+    if cfg["steps"] % keys.STEPS_PER_DECISION:
+        raise ValueError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
+    DressingConfig.from_dict({"scenario": "random", **cfg.get("env", {})})  # fail early
+    return cfg
+
+
+def collect(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Runs (or resumes) a collection; returns and writes the summary (``summary.json``)."""
+    cfg = check_collect_config(cfg)
+    out = Path(cfg["out_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    n_chunks = math.ceil(cfg["trials"] / cfg["trials_per_chunk"])
+    todo = [i for i in range(n_chunks) if not (out / f"chunk_{i:05d}" / "collection.json").exists()]
+    t0 = time.perf_counter()
+    bar = tqdm(total=cfg["trials"], unit="trial", disable=not cfg.get("progress", True),
+               desc="collect", initial=(n_chunks - len(todo)) * cfg["trials_per_chunk"])
+    if todo:
+        if cfg["workers"] == 1:
+            for i in todo:
+                bar.update(collect_chunk(i, cfg)["trials"])
+        else:
+            with mp.get_context("spawn").Pool(cfg["workers"]) as pool:
+                jobs = [pool.apply_async(collect_chunk, (i, cfg)) for i in todo]
+                for job in jobs:
+                    bar.update(job.get()["trials"])
+    bar.close()
+    summary = summarize(out, time.perf_counter() - t0)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def summarize(out: Path, wall: float) -> dict[str, Any]:
+    from hmpc.training import load_dataset
+
+    data = load_dataset(out)
+    metas = [json.loads(p.read_text()) for p in sorted(out.glob("chunk_*/collection.json"))]
+    valid = data[keys.VALID].reshape(-1)
+    force = torch.linalg.vector_norm(data[keys.MEASUREMENT][valid][..., keys.FORCE], dim=-1)
+    total_map = data[keys.FORCE_MAP][valid].sum(-1)
+    excluded = {r: sum(m["excluded"][r] for m in metas) for r in EXCLUSION_REASONS}
+    return {
+        "trials": int(valid.numel()), "valid_trials": int(valid.sum()),
+        "steps": int(valid.sum()) * int(data[keys.MEASUREMENT].shape[1]),
+        "excluded": excluded,
+        "gripper_force_N": _stats(force), "arm_force_N": _stats(total_map),
+        "simulated_s": int(valid.numel()) * data[keys.MEASUREMENT].shape[1] * keys.CONTROL_DT,
+        "wall_s_this_run": wall,
+        "chunk_wall_s_total": sum(m["wall_s"] for m in metas),
+    }
+
+
+def _stats(x: torch.Tensor) -> dict[str, float]:
+    if x.numel() == 0:
+        return {}
+    flat = x.reshape(-1).float()
+    return {"mean": float(flat.mean()), "p50": float(flat.median()),
+            "p99": float(flat.quantile(0.99)) if flat.numel() < 2**24 else float("nan"),
+            "max": float(flat.max())}

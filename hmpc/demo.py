@@ -1,0 +1,176 @@
+"""The main job (``make demo``): the learned controller on the default arm, both scenarios.
+
+For each scenario (``full_arm``, ``catch``) it runs a few trials per prediction horizon
+(0.01 / 0.05 / 0.2 s) with the shipped checkpoint, plus the straight-line baseline, all in one
+batched env per scenario; prints a success / peak-force table and writes path, force and
+force-map plots and ``results.json`` to ``out_dir``.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+from tqdm.auto import tqdm  # noqa: E402
+
+from hmpc import keys  # noqa: E402
+from hmpc.controller import (  # noqa: E402
+    HapticMPCController,
+    StraightLineController,
+    load_model,
+    load_recipe,
+)
+from hmpc.envs import DressingConfig, DressingEnv  # noqa: E402
+
+DEMO_KEYS = {"mpc", "checkpoints", "scenarios", "horizons", "trials", "max_steps", "out_dir",
+             "seed", "env", "progress"}
+
+
+def _controllers(recipe: dict[str, Any], model, trials: int) -> list[tuple[str, Any]]:
+    mpc = load_recipe(recipe["mpc"])
+    out = []
+    for h in recipe["horizons"]:
+        r = copy.deepcopy(mpc)
+        r["horizon_steps"] = int(h)
+        out.append((f"MPC {h * keys.CONTROL_DT:.2f} s",
+                    HapticMPCController.from_recipe(r, model=model, batch_size=trials)))
+    out.append(("straight line", StraightLineController.from_recipe(mpc, batch_size=trials)))
+    return out
+
+
+def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]:
+    trials = int(recipe["trials"])
+    controllers = _controllers(recipe, model, trials)
+    B = trials * len(controllers)
+    env = DressingEnv(DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})}),
+                      batch_size=B, seed=int(recipe["seed"]))
+    td = env.reset()
+    done = torch.zeros(B, dtype=torch.bool)
+    final = {k: torch.zeros(B, dtype=torch.bool) for k in (keys.SUCCESS, keys.SAFETY_STOP,
+                                                          keys.SIM_ERROR)}
+    pos, force, fmap = [], [], []
+    steps = torch.zeros(B, dtype=torch.long)
+    for _ in tqdm(range(int(recipe["max_steps"])), desc=scenario, leave=False,
+                  disable=not recipe.get("progress", True)):
+        meas = td[keys.MEASUREMENT]
+        action = torch.cat([c.step(meas[i * trials:(i + 1) * trials])
+                            for i, (_, c) in enumerate(controllers)])
+        action[done] = 0.0
+        td[keys.ACTION] = action
+        nxt = env.step(td)["next"]
+        live = ~done
+        pos.append(torch.where(live[:, None], nxt[keys.MEASUREMENT][:, keys.POS], torch.nan))
+        force.append(torch.where(live, torch.linalg.vector_norm(
+            nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1), torch.nan))
+        fmap.append(nxt[keys.FORCE_MAP])
+        for k in final:
+            final[k] = torch.where(live, nxt[k][:, 0], final[k])
+        steps += live.long()
+        done |= nxt["done"][:, 0]
+        if done.all():
+            break
+        td = nxt
+    pos_t, force_t = torch.stack(pos), torch.stack(force)
+    rows = []
+    for i, (name, _) in enumerate(controllers):
+        sl = slice(i * trials, (i + 1) * trials)
+        rows.append({
+            "controller": name,
+            "success_rate": float(final[keys.SUCCESS][sl].float().mean()),
+            "safety_stops": int(final[keys.SAFETY_STOP][sl].sum()),
+            "sim_errors": int(final[keys.SIM_ERROR][sl].sum()),
+            "peak_force_N": float(torch.nan_to_num(force_t[:, sl], nan=0.0).amax(0).mean()),
+            "duration_s": float(steps[sl].float().mean() * keys.CONTROL_DT),
+        })
+    return {"scenario": scenario, "rows": rows, "pos": pos_t, "force": force_t,
+            "force_map": torch.stack(fmap), "names": [n for n, _ in controllers],
+            "trials": trials, "arm": env.participants[0]}
+
+
+def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
+    names, trials, arm = res["names"], res["trials"], res["arm"]
+    colors = plt.cm.viridis(torch.linspace(0, 0.9, len(names)).numpy())
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
+    for ax, (u, v, title) in zip(axes[:2], ((0, 1, "top-down (X-Y)"), (0, 2, "side (X-Z)")),
+                                 strict=True):
+        for _, _, a, b, r in arm.capsules():
+            ax.plot([a[u], b[u]], [a[v], b[v]], color="tan", lw=r * 300, alpha=0.5,
+                    solid_capstyle="round")
+        for i, name in enumerate(names):
+            for j in range(trials):
+                p = res["pos"][:, i * trials + j]
+                ax.plot(p[:, u], p[:, v], color=colors[i], label=name if j == 0 else None)
+        ax.set_aspect("equal")
+        ax.set_title(f"{res['scenario']}: gripper path, {title}")
+        ax.set_xlabel("x [m]")
+        ax.set_ylabel("y [m]" if v == 1 else "z [m]")
+    t = torch.arange(res["force"].shape[0]) * keys.CONTROL_DT
+    for i, name in enumerate(names):
+        for j in range(trials):
+            axes[2].plot(t, res["force"][:, i * trials + j], color=colors[i],
+                         label=name if j == 0 else None)
+    axes[2].axhline(10.0, color="red", ls="--", lw=1, label="10 N stop")
+    axes[2].set_xlabel("time [s]")
+    axes[2].set_ylabel("|F| at the gripper [N]")
+    axes[2].legend(fontsize=8)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    paths = [out_dir / f"{res['scenario']}_paths_force.png"]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    # Force map over time of the first trial of the longest horizon.
+    k = (len(names) - 2) * trials
+    fig, ax = plt.subplots(figsize=(10, 3.5))
+    im = ax.imshow(res["force_map"][:, k].T, aspect="auto", origin="lower", cmap="magma",
+                   extent=(0, float(t[-1]) if len(t) else 1.0, -0.5, keys.N_TAXELS - 0.5))
+    for edge in (8.5, 24.5):
+        ax.axhline(edge, color="white", lw=0.6)
+    ax.set_yticks([4, 16.5, 30.5], ["fist", "forearm", "upper arm"])
+    ax.set_xlabel("time [s]")
+    ax.set_title(f"{res['scenario']}: force map, {names[len(names) - 2]}, trial 0")
+    fig.colorbar(im, ax=ax, label="N")
+    fig.tight_layout()
+    paths.append(out_dir / f"{res['scenario']}_force_map.png")
+    fig.savefig(paths[1], dpi=110)
+    plt.close(fig)
+    return [str(p) for p in paths]
+
+
+def run_demo(recipe: dict[str, Any]) -> dict[str, Any]:
+    unknown = set(recipe) - DEMO_KEYS
+    if unknown:
+        raise ValueError(f"unknown demo config key(s) {sorted(unknown)}")
+    torch.set_num_threads(1)
+    out_dir = Path(recipe["out_dir"])
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model = load_model(recipe["checkpoints"])
+    t0 = time.perf_counter()
+    report: dict[str, Any] = {"scenarios": {}, "plots": []}
+    for scenario in recipe["scenarios"]:
+        res = run_scenario(scenario, recipe, model)
+        report["scenarios"][scenario] = res["rows"]
+        report["plots"] += plot_scenario(res, out_dir)
+    report["wall_s"] = time.perf_counter() - t0
+    (out_dir / "results.json").write_text(json.dumps(report, indent=1))
+    print(format_table(report))
+    print(f"plots and results.json in {out_dir}/ ({report['wall_s']:.0f} s)")
+    return report
+
+
+def format_table(report: dict[str, Any]) -> str:
+    lines = [f"{'scenario':<10} {'controller':<15} {'success':>8} {'peak |F| N':>11} "
+             f"{'stops':>6} {'time s':>7}"]
+    for scenario, rows in report["scenarios"].items():
+        for r in rows:
+            lines.append(f"{scenario:<10} {r['controller']:<15} {r['success_rate']:>8.0%} "
+                         f"{r['peak_force_N']:>11.2f} {r['safety_stops']:>6d} "
+                         f"{r['duration_s']:>7.2f}")
+    return "\n".join(lines)

@@ -1,0 +1,29 @@
+# Self-supervised data collection (paper Sec. III): `hmpc collect recipes/collect.yaml`.
+# Rerunning the same command resumes; chunk i is seeded with seed + i.
+out_dir: data/dressing
+trials: 2000              # the paper used 10,800; see the README for how long this takes here
+trials_per_chunk: 25      # trials simulated together (one batched env) and written as one chunk
+workers: 2                # processes (one per core)
+steps: 600                # 6 s per trial at 100 Hz; a new random action every 20 steps
+seed: 0
+device: cpu
+progress: true
+candidate_fraction: 0.5   # share of draws taken from the planner's 28 candidates (perturbed)
+perturbation: 0.02        # m/s std added to a candidate draw (0.1x of it on yaw)
+uniform_low: [0.0, -0.12, -0.12, -0.02]   # the other draws: uniform in this box
+uniform_high: [0.18, 0.12, 0.12, 0.02]
+candidates:               # the planner's set (same as recipes/mpc.yaml)
+  speed: 0.1
+  directions:
+    forward: [1.0, 0.0, 0.0]
+    forward_down: [1.0, 0.0, -1.0]
+    forward_up: [1.0, 0.0, 1.0]
+    down: [0.0, 0.0, -1.0]
+    up: [0.0, 0.0, 1.0]
+    around_elbow: [1.0, 1.0, 0.0]
+    along_upper_arm: [0.0, 1.0, 0.0]
+  yaw_steps: [-0.01, 0.0, 0.01, 0.02]
+env:                      # hmpc.envs.DressingConfig fields
+  force_limit: 20.0       # N: collection keeps forces past the controller's 10 N stop
+  pose_jitter: 0.01
+  max_steps: 100000       # trials end after `steps`, not by truncation

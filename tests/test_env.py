@@ -1,0 +1,301 @@
+"""The dressing simulator: physics tests (force balance, strain, contact, catches) and TorchRL.
+
+Each scripted trajectory runs once per module (fixtures) and several tests read it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import check_env_specs
+
+from hmpc import keys
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.env import settled_sleeve
+
+SPEED = 0.1  # m/s, the paper's straight-line pull
+
+
+def nanmax(x: torch.Tensor) -> float:
+    return torch.nan_to_num(x, nan=-math.inf).max().item()
+
+
+def run(env: DressingEnv, policy, max_steps: int) -> dict[str, torch.Tensor]:
+    """Rolls ``policy(step, env) -> (B, 4)`` until every env is done; stacks the readings."""
+    td = env.reset()
+    log: dict[str, list[torch.Tensor]] = {k: [] for k in (
+        "pos", "force", "fmap", "strain", "sdf", "inside", "progress", "done", "safety",
+        "success", "sim_error")}
+    done = torch.zeros(env.batch_size[0], dtype=torch.bool)
+    for t in range(max_steps):
+        td[keys.ACTION] = policy(t, env)
+        nxt = env.step(td)["next"]
+        still = ~done  # readings after an env is done are not part of its trial
+        log["pos"].append(torch.where(still[:, None], nxt[keys.MEASUREMENT][:, keys.POS],
+                                      torch.nan))
+        log["force"].append(torch.where(
+            still, torch.linalg.vector_norm(nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1),
+            torch.nan))
+        log["fmap"].append(nxt[keys.FORCE_MAP])
+        log["strain"].append(env.edge_strain())
+        log["sdf"].append(env.arm_signed_distance().amin(-1))
+        for k, key in (("inside", keys.ARM_IN_SLEEVE), ("progress", keys.PROGRESS),
+                       ("safety", keys.SAFETY_STOP), ("success", keys.SUCCESS),
+                       ("sim_error", keys.SIM_ERROR), ("done", "done")):
+            log[k].append(nxt[key][:, 0])
+        done = done | nxt["done"][:, 0]
+        if done.all():
+            break
+        td = nxt
+    return {k: torch.stack(v) for k, v in log.items()}
+
+
+def straight(vz_after: float | None = None, lower_from_x: float = math.inf):
+    """+X at SPEED; with ``vz_after``, descend at that speed once past ``lower_from_x``."""
+    def policy(t: int, env: DressingEnv) -> torch.Tensor:
+        a = torch.zeros(env.batch_size[0], 4)
+        a[:, 0] = SPEED
+        if vz_after is not None:
+            lowering = env._pos[:, 0] >= lower_from_x
+            a[lowering, 2] = vz_after
+        return a
+    return policy
+
+
+# --- 1, 2: at rest --------------------------------------------------------------------------
+def test_rest_gripper_force_equals_garment_weight():
+    env = DressingEnv(DressingConfig(scenario="full_arm"), batch_size=1)
+    _, tare = settled_sleeve(env.config.garment, env.config.solver, env.config.settle_steps, "cpu")
+    weight = env.garment_weight
+    assert tare[2].item() == pytest.approx(-weight, rel=0.05)
+    assert torch.linalg.vector_norm(tare[:2]).item() < 0.05 * weight
+    # Held still, well in front of the fist, the untared reading stays the weight.
+    td = env.reset()
+    for _ in range(30):
+        td[keys.ACTION] = torch.zeros(1, 4)
+        td = env.step(td)["next"]
+    fz = td[keys.UNTARED_WRENCH][0, 2].item()
+    assert fz == pytest.approx(-weight, rel=0.05)
+    assert torch.linalg.vector_norm(td[keys.MEASUREMENT][0, keys.FORCE]).item() < 0.05 * weight
+
+
+def test_rest_strain_small():
+    env = DressingEnv(DressingConfig(scenario="full_arm"), batch_size=1)
+    env.reset()
+    assert env.edge_strain().abs().quantile(0.99).item() < 0.05
+
+
+# --- 3, 4: full-arm start, straight along +X ---------------------------------------------------
+@pytest.fixture(scope="module")
+def full_arm_straight():
+    env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
+    return env, run(env, straight(), 900)
+
+
+def test_full_arm_straight_low_force_then_caught_at_elbow(full_arm_straight):
+    env, log = full_arm_straight
+    arm = env.participants[0]
+    elbow_x = float(arm.joints()["elbow"][0])
+    x = log["pos"][:, 0, 0]
+    over_fist_and_forearm = x < elbow_x - arm.elbow_radius - 0.03
+    assert over_fist_and_forearm.sum() > 300  # the pull really covered fist and forearm
+    assert log["force"][over_fist_and_forearm, 0].max().item() < 3.0
+    assert bool(log["safety"][-1, 0]), "the sleeve should catch at the elbow"
+    assert log["force"][-1, 0].item() > 10.0
+    # The catch starts at the elbow: the gripper (the rim's top) passes above the upper arm
+    # while the rim's lower part hooks behind it, and the finite stiffness of the solve lets it
+    # go on a little before the force reaches the stop.
+    catch_x = x[log["force"][:, 0] > 3.0][0].item()
+    assert elbow_x - 0.1 < catch_x < elbow_x + 0.15
+    stop_x = x[~torch.isnan(x)][-1].item()
+    assert catch_x < stop_x < elbow_x + 0.2
+    assert not bool(log["success"][-1, 0])
+    # The arm went into the sleeve once the opening passed the fist.
+    assert bool(log["inside"][over_fist_and_forearm, 0][-1])
+
+
+def test_full_arm_straight_strain_bounded_while_aligned(full_arm_straight):
+    _, log = full_arm_straight
+    aligned = log["force"][:, 0] < 3.0
+    assert log["strain"][aligned, 0].abs().quantile(0.99).item() < 0.10
+
+
+def test_no_vertex_inside_the_arm(full_arm_straight):
+    env, log = full_arm_straight
+    assert log["sdf"].min().item() > -env.config.solver.contact_thickness
+
+
+def test_force_map_sees_the_elbow_catch(full_arm_straight):
+    _, log = full_arm_straight
+    final = log["fmap"][-1, 0]
+    # The catch presses on the forearm/elbow and upper-arm taxels, not on the fist.
+    assert final[keys.TAXELS_FOREARM].sum() + final[keys.TAXELS_UPPER_ARM].sum() > 5.0
+    assert final[keys.TAXELS_FIST].sum() < 0.5
+
+
+# --- 6: the catch scenario ----------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def catch_runs():
+    """Env 0 goes straight; env 1 starts lowering toward the forearm 8 cm before the fist."""
+    env = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=2)
+    front = -env.config.participant.fist_radius
+    def policy(t: int, e: DressingEnv) -> torch.Tensor:
+        a = straight()(t, e)
+        a[1, 2] = -0.1 if e._pos[1, 0] >= front - 0.08 and e._pos[1, 2] > 0.11 else 0.0
+        return a
+    return env, run(env, policy, 900)
+
+
+def test_catch_straight_catches_on_the_fist(catch_runs):
+    env, log = catch_runs
+    arm = env.participants[0]
+    x = log["pos"][:, 0, 0]
+    stop = int((~torch.isnan(x)).sum()) - 1
+    assert bool(log["safety"][stop, 0])
+    # The rim's bottom hooked the fist: the opening never got past it, and the fist carries
+    # most of the arm's load when the stop fires (the rim tilts back, so the gripper at the
+    # rim's top is past the fist by then, but far from the elbow).
+    assert not bool(log["inside"][: stop + 1, 0].any())
+    fmap = log["fmap"][stop, 0]
+    assert fmap[keys.TAXELS_FIST].sum() > 0.8 * fmap.sum()
+    assert x[stop].item() < float(arm.joints()["elbow"][0]) - 0.05
+    assert not bool(log["success"][:, 0].any())
+
+
+def test_catch_lowered_in_time_passes(catch_runs):
+    _, log = catch_runs
+    assert not bool(log["safety"][:, 1].any())
+    assert bool(log["success"][:, 1].any())
+    assert nanmax(log["force"][:, 1]) < 10.0
+
+
+# --- 7: a miss is not success --------------------------------------------------------------------
+def test_miss_is_reported_as_arm_not_in_sleeve():
+    env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
+    def policy(t: int, e: DressingEnv) -> torch.Tensor:
+        # Sidestep 25 cm toward -Y, then pull along the forearm beside it.
+        return torch.tensor([[0.0, -0.25, 0.0, 0.0]]) if t < 100 else torch.tensor(
+            [[SPEED * 2, 0.0, 0.0, 0.0]])
+    log = run(env, policy, 260)
+    assert log["pos"][-1, 0, 0].item() > 0.1  # the gripper went well past the fist
+    assert not bool(log["inside"].any())
+    assert not bool(log["success"].any())
+    assert nanmax(log["force"]) < 3.0  # low force: force alone cannot tell
+
+
+# --- 8: bad input, divergence --------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def env2():
+    return DressingEnv(DressingConfig(scenario="random"), batch_size=2, seed=3)
+
+
+@pytest.mark.parametrize("bad", [torch.zeros(2, 3), torch.zeros(4), torch.zeros(3, 4)])
+def test_wrong_action_shape_raises(env2, bad):
+    td = env2.reset()
+    td[keys.ACTION] = torch.zeros(2, 4)
+    td = td.clone(False).exclude(keys.ACTION)
+    with pytest.raises(ValueError, match="shape"):
+        env2._validate_action(bad)
+
+
+@pytest.mark.parametrize("value", [math.nan, math.inf])
+def test_non_finite_action_raises(env2, value):
+    td = env2.reset()
+    td[keys.ACTION] = torch.tensor([[0.1, 0.0, 0.0, 0.0], [value, 0.0, 0.0, 0.0]])
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env2.step(td)
+
+
+def test_out_of_range_action_is_clipped(env2):
+    td = env2.reset()
+    td[keys.ACTION] = torch.tensor([[5.0, -5.0, 0.0, 1.0], [0.0, 0.0, 0.0, -1.0]])
+    nxt = env2.step(td)["next"]
+    vel = nxt[keys.MEASUREMENT][:, keys.VEL]
+    noise = env2.config.velocity_noise
+    assert vel[0, 0].item() == pytest.approx(0.25, abs=noise + 1e-6)
+    assert vel[0, 1].item() == pytest.approx(-0.25, abs=noise + 1e-6)
+    yaw = nxt[keys.MEASUREMENT][:, 6]
+    assert yaw.tolist() == pytest.approx([0.02, -0.02], abs=1e-6)
+
+
+def test_diverged_cloth_is_flagged_and_done(env2):
+    td = env2.reset()
+    env2._x[10, 1] = torch.nan  # corrupt env 1's cloth
+    td[keys.ACTION] = torch.zeros(2, 4)
+    nxt = env2.step(td)["next"]
+    assert nxt[keys.SIM_ERROR][:, 0].tolist() == [False, True]
+    assert nxt["done"][:, 0].tolist() == [False, True]
+    assert torch.isfinite(nxt[keys.MEASUREMENT]).all()
+
+
+# --- TorchRL contract -----------------------------------------------------------------------------
+def test_check_env_specs(env2):
+    check_env_specs(env2, seed=0)
+
+
+def test_partial_reset_keeps_other_envs_running(env2):
+    td = env2.reset()
+    for _ in range(5):
+        td[keys.ACTION] = torch.tensor([[0.1, 0.0, 0.0, 0.0]] * 2)
+        td = env2.step(td)["next"]
+    before = env2._pos.clone()
+    out = env2.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, batch_size=[2]))
+    assert torch.equal(env2._pos[1], before[1])
+    assert not torch.equal(env2._pos[0], before[0])
+    assert torch.equal(out[keys.MEASUREMENT][0, keys.POS], env2._pos[0])
+
+
+def test_seed_reproduces_trajectories():
+    def rollout(seed: int) -> torch.Tensor:
+        env = DressingEnv(DressingConfig(scenario="random", randomize_participant=True),
+                          batch_size=2, seed=seed)
+        return env.rollout(15, break_when_any_done=False)[keys.MEASUREMENT]
+    torch.manual_seed(0)
+    a = rollout(7)
+    torch.manual_seed(0)
+    b = rollout(7)
+    torch.manual_seed(0)
+    c = rollout(8)
+    assert torch.equal(a, b)
+    assert not torch.equal(a, c)
+
+
+def test_runs_in_torchrl_collectors():
+    from torchrl.collectors import Collector, MultiSyncCollector
+
+    def make() -> DressingEnv:
+        return DressingEnv(DressingConfig(scenario="random"), batch_size=2, seed=1)
+    collector = Collector(make, policy=None, frames_per_batch=8, total_frames=16)
+    batches = list(collector)
+    collector.shutdown()
+    assert len(batches) == 2 and batches[0][keys.MEASUREMENT].shape[-1] == keys.MEAS_DIM
+    multi = MultiSyncCollector([make, make], policy=None, frames_per_batch=8,
+                                   total_frames=8)
+    out = next(iter(multi))
+    multi.shutdown()
+    assert out["next", keys.FORCE_MAP].shape[-1] == keys.N_TAXELS
+
+
+def test_unknown_config_key_raises():
+    with pytest.raises(ValueError, match="unknown env config key 'bogus'"):
+        DressingConfig.from_dict({"bogus": 1})
+    with pytest.raises(ValueError, match="env.garment"):
+        DressingConfig.from_dict({"garment": {"radius": 1}})
+
+
+# --- 5: the task is physically solvable --------------------------------------------------------
+def test_scripted_path_dresses_the_full_arm():
+    from hmpc.scripted import ScriptedDresser
+
+    env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
+    elbow_x = torch.tensor([float(env.participants[0].joints()["elbow"][0])])
+    policy = ScriptedDresser(elbow_x)
+    log = run(env, lambda t, e: policy(e._obs[keys.MEASUREMENT]), 1500)
+    assert not bool(log["safety"].any())
+    assert nanmax(log["force"]) < 10.0
+    assert bool(log["success"][-1, 0]), "the seam should pass the elbow"
+    arm = env.participants[0]
+    assert log["progress"][-1, 0].item() > arm.elbow_arc_length() + arm.elbow_radius
