@@ -52,8 +52,11 @@ def summary(per_step: list[float], batch: int, procs: int = 1) -> dict:
     sps = [batch * procs / s for s in per_step]
     return {
         "env_steps_per_s": {"median": statistics.median(sps), "min": min(sps), "max": max(sps)},
-        "sim_s_per_wall_s": {"median": statistics.median(sps) * keys.CONTROL_DT,
-                             "min": min(sps) * keys.CONTROL_DT, "max": max(sps) * keys.CONTROL_DT},
+        "sim_s_per_wall_s": {
+            "median": statistics.median(sps) * keys.CONTROL_DT,
+            "min": min(sps) * keys.CONTROL_DT,
+            "max": max(sps) * keys.CONTROL_DT,
+        },
     }
 
 
@@ -66,8 +69,9 @@ def main() -> None:
     p.add_argument("--batch", type=int, nargs="+", default=[1, 8, 32, 128])
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--steps", type=int, default=10)
-    p.add_argument("--eager-max-batch", type=int, default=32,
-                   help="largest B for the (slow) eager baseline")
+    p.add_argument(
+        "--eager-max-batch", type=int, default=32, help="largest B for the (slow) eager baseline"
+    )
     args = p.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     cores = os.cpu_count() or 1
@@ -81,7 +85,8 @@ def main() -> None:
                 eager = time_env(b, False, args.steps, args.reps, device)
                 row["eager"] = summary(eager, b)
                 row["speedup_compiled_vs_eager"] = statistics.median(eager) / statistics.median(
-                    compiled)
+                    compiled
+                )
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
                     per = pool.map(_worker, [(b, True, args.steps, args.reps, device)] * cores)
@@ -90,8 +95,12 @@ def main() -> None:
                 row[f"compiled_{cores}_procs"] = summary(combined, b, cores)
             results.append(row)
             print(json.dumps(row), flush=True)
-    print(json.dumps({"target_sim_s_per_wall_s": {"cpu_2_cores": 10, "gpu": 500},
-                      "results": results}, indent=1))
+    print(
+        json.dumps(
+            {"target_sim_s_per_wall_s": {"cpu_2_cores": 10, "gpu": 500}, "results": results},
+            indent=1,
+        )
+    )
 
 
 if __name__ == "__main__":

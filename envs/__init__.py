@@ -5,5 +5,11 @@ from hmpc.envs.dressing.cloth import ClothSolver, SolverConfig
 from hmpc.envs.dressing.env import DressingConfig, DressingEnv
 from hmpc.envs.dressing.garment import GarmentConfig
 
-__all__ = ["Anthropometry", "ClothSolver", "DressingConfig", "DressingEnv", "GarmentConfig",
-           "SolverConfig"]
+__all__ = [
+    "Anthropometry",
+    "ClothSolver",
+    "DressingConfig",
+    "DressingEnv",
+    "GarmentConfig",
+    "SolverConfig",
+]

@@ -30,8 +30,9 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
-def apply_overrides(recipe: dict[str, Any], overrides: dict[str, Any],
-                    where: str) -> dict[str, Any]:
+def apply_overrides(
+    recipe: dict[str, Any], overrides: dict[str, Any], where: str
+) -> dict[str, Any]:
     """Sets dotted keys in a nested recipe; every path must already exist in the recipe."""
     for dotted, value in overrides.items():
         node = recipe
@@ -56,8 +57,11 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="hmpc", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for name, default in (("collect", "recipes/collect.yaml"), ("train", None),
-                          ("demo", "recipes/demo.yaml")):
+    for name, default in (
+        ("collect", "recipes/collect.yaml"),
+        ("train", None),
+        ("demo", "recipes/demo.yaml"),
+    ):
         p = sub.add_parser(name)
         p.add_argument("recipe", nargs="?" if default else None, default=default)
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")

@@ -11,8 +11,8 @@ written to a temporary folder and renamed when complete, so an interrupted job l
 the chunks in flight; rerunning the same command skips finished chunks and, because chunk
 ``i`` is seeded
 with ``seed + i``, produces the same dataset as an uninterrupted run. A trial that diverged
-(``sim_error``), left the workspace or hit the collection force limit is marked invalid and
-counted by reason; it is never part of the clean data.
+(``sim_error``), drove the gripper into the arm, left the workspace or hit the collection force
+limit is marked invalid and counted by reason; it is never part of the clean data.
 
 Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
 ``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
@@ -42,19 +42,43 @@ from hmpc.candidates import CandidateSet
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
 
-COLLECT_KEYS = {"out_dir", "trials", "trials_per_chunk", "workers", "steps", "seed", "device",
-                "candidate_fraction", "perturbation", "uniform_low", "uniform_high",
-                "candidates", "env", "progress"}
-EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, "out_of_reach")
+COLLECT_KEYS = {
+    "out_dir",
+    "trials",
+    "trials_per_chunk",
+    "workers",
+    "steps",
+    "seed",
+    "device",
+    "candidate_fraction",
+    "perturbation",
+    "uniform_low",
+    "uniform_high",
+    "candidates",
+    "env",
+    "progress",
+}
+EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, "gripper_collision", "out_of_reach")
 
 
 class RandomDecisionPolicy:
     """Draws a new random action every ``hold`` steps and repeats it in between."""
 
-    def __init__(self, candidates: torch.Tensor, cfg: dict[str, Any], batch: int,
-                 generator: torch.Generator, hold: int = keys.STEPS_PER_DECISION):
+    def __init__(
+        self,
+        candidates: torch.Tensor,
+        cfg: dict[str, Any],
+        batch: int,
+        generator: torch.Generator,
+        hold: int = keys.STEPS_PER_DECISION,
+    ):
         self.candidates, self.cfg, self.batch, self.g, self.hold = (
-            candidates, cfg, batch, generator, hold)
+            candidates,
+            cfg,
+            batch,
+            generator,
+            hold,
+        )
         self.low = torch.tensor(cfg["uniform_low"])
         self.high = torch.tensor(cfg["uniform_high"])
         self.t = 0
@@ -64,7 +88,8 @@ class RandomDecisionPolicy:
         n = self.batch
         pick = torch.randint(len(self.candidates), (n,), generator=self.g)
         cand = self.candidates[pick] + self.cfg["perturbation"] * torch.randn(
-            n, keys.ACTION_DIM, generator=self.g) * torch.tensor([1.0, 1.0, 1.0, 0.1])
+            n, keys.ACTION_DIM, generator=self.g
+        ) * torch.tensor([1.0, 1.0, 1.0, 0.1])
         uni = self.low + (self.high - self.low) * torch.rand(n, keys.ACTION_DIM, generator=self.g)
         use_cand = torch.rand(n, 1, generator=self.g) < self.cfg["candidate_fraction"]
         a = torch.where(use_cand, cand, uni)
@@ -85,44 +110,61 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     final, tmp = out / f"chunk_{index:05d}", out / f".tmp_chunk_{index:05d}"
     seed = int(cfg["seed"]) + index
     n = min(cfg["trials_per_chunk"], cfg["trials"] - index * cfg["trials_per_chunk"])
-    env_cfg = DressingConfig.from_dict({"scenario": "random", "randomize_participant": True,
-                                        **cfg.get("env", {})})
+    env_cfg = DressingConfig.from_dict(
+        {"scenario": "random", "randomize_participant": True, **cfg.get("env", {})}
+    )
     env = DressingEnv(env_cfg, batch_size=n, device=cfg["device"], seed=seed)
     generator = torch.Generator().manual_seed(seed)
     candidates = CandidateSet.from_config(cfg["candidates"]).actions
     policy = RandomDecisionPolicy(candidates, cfg, n, generator)
     T = cfg["steps"]
-    rec = {k: [] for k in (keys.MEASUREMENT, keys.FORCE_MAP, keys.ACTION, keys.PROGRESS,
-                           keys.ARM_IN_SLEEVE, keys.PART_FORCE)}
-    ended = {r: torch.zeros(n, dtype=torch.bool) for r in EXCLUSION_REASONS}
+    rec = {
+        k: []
+        for k in (
+            keys.MEASUREMENT,
+            keys.FORCE_MAP,
+            keys.ACTION,
+            keys.PROGRESS,
+            keys.ARM_IN_SLEEVE,
+            keys.PART_FORCE,
+        )
+    }
+    reason = torch.full((n,), -1)  # index into EXCLUSION_REASONS of what ended the trial early
     td = env.reset()
     t0 = time.perf_counter()
     for _ in range(T):
         action = policy()
-        for k in (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE,
-                  keys.PART_FORCE):
+        for k in (
+            keys.MEASUREMENT,
+            keys.FORCE_MAP,
+            keys.PROGRESS,
+            keys.ARM_IN_SLEEVE,
+            keys.PART_FORCE,
+        ):
             rec[k].append(td[k].cpu())
         rec[keys.ACTION].append(action)
         td[keys.ACTION] = action.to(env.device)
         td = env.step(td)["next"]
-        for r in EXCLUSION_REASONS:
-            ended[r] |= td[r][:, 0].cpu()
+        # The env keeps stepping a finished trial; only what ended it first counts.
+        for i, r in enumerate(EXCLUSION_REASONS):
+            reason[(reason < 0) & td[r][:, 0].cpu()] = i
     wall = time.perf_counter() - t0
     data = TensorDict({k: torch.stack(v, 1) for k, v in rec.items()}, batch_size=[n])
-    # The first reason that ended a trial is the one it is counted under.
-    reason = torch.full((n,), -1)
-    for i, r in reversed(list(enumerate(EXCLUSION_REASONS))):
-        reason[ended[r]] = i
     data[keys.VALID] = reason < 0
     data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
     data["anthropometry"] = torch.tensor(
         [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in env.participants],
-        dtype=torch.float32)
+        dtype=torch.float32,
+    )
     if tmp.exists():
         shutil.rmtree(tmp)
     data.memmap(tmp)
     meta = {
-        "chunk": index, "seed": seed, "trials": n, "steps": T, "wall_s": wall,
+        "chunk": index,
+        "seed": seed,
+        "trials": n,
+        "steps": T,
+        "wall_s": wall,
         "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
         "env": _jsonable(dataclasses.asdict(env_cfg)),
         "participants": [dataclasses.asdict(p) for p in env.participants],
@@ -146,20 +188,33 @@ def provenance() -> dict[str, Any]:
     import torchrl
 
     try:
-        rev = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).parent, check=False).stdout.strip()
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=False,
+        ).stdout.strip()
     except OSError:
         rev = ""
-    return {"versions": {"torch": torch.__version__, "torchrl": torchrl.__version__,
-                         "tensordict": tensordict.__version__, "python": platform.python_version()},
-            "git_revision": rev or "unknown"}
+    return {
+        "versions": {
+            "torch": torch.__version__,
+            "torchrl": torchrl.__version__,
+            "tensordict": tensordict.__version__,
+            "python": platform.python_version(),
+        },
+        "git_revision": rev or "unknown",
+    }
 
 
 def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
     unknown = set(cfg) - COLLECT_KEYS
     if unknown:
-        raise ValueError(f"unknown collect config key(s) {sorted(unknown)}; "
-                         f"expected some of {sorted(COLLECT_KEYS)}")
+        raise ValueError(
+            f"unknown collect config key(s) {sorted(unknown)}; "
+            f"expected some of {sorted(COLLECT_KEYS)}"
+        )
     for k in ("trials", "trials_per_chunk", "workers", "steps"):
         if int(cfg[k]) < 1:
             raise ValueError(f"collect.{k} must be >= 1, got {cfg[k]}")
@@ -177,8 +232,13 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
     n_chunks = math.ceil(cfg["trials"] / cfg["trials_per_chunk"])
     todo = [i for i in range(n_chunks) if not (out / f"chunk_{i:05d}" / "collection.json").exists()]
     t0 = time.perf_counter()
-    bar = tqdm(total=cfg["trials"], unit="trial", disable=not cfg.get("progress", True),
-               desc="collect", initial=(n_chunks - len(todo)) * cfg["trials_per_chunk"])
+    bar = tqdm(
+        total=cfg["trials"],
+        unit="trial",
+        disable=not cfg.get("progress", True),
+        desc="collect",
+        initial=(n_chunks - len(todo)) * cfg["trials_per_chunk"],
+    )
     if todo:
         if cfg["workers"] == 1:
             for i in todo:
@@ -204,10 +264,12 @@ def summarize(out: Path, wall: float) -> dict[str, Any]:
     total_map = data[keys.FORCE_MAP][valid].sum(-1)
     excluded = {r: sum(m["excluded"][r] for m in metas) for r in EXCLUSION_REASONS}
     return {
-        "trials": int(valid.numel()), "valid_trials": int(valid.sum()),
+        "trials": int(valid.numel()),
+        "valid_trials": int(valid.sum()),
         "steps": int(valid.sum()) * int(data[keys.MEASUREMENT].shape[1]),
         "excluded": excluded,
-        "gripper_force_N": _stats(force), "arm_force_N": _stats(total_map),
+        "gripper_force_N": _stats(force),
+        "arm_force_N": _stats(total_map),
         "simulated_s": int(valid.numel()) * data[keys.MEASUREMENT].shape[1] * keys.CONTROL_DT,
         "wall_s_this_run": wall,
         "chunk_wall_s_total": sum(m["wall_s"] for m in metas),
@@ -218,6 +280,9 @@ def _stats(x: torch.Tensor) -> dict[str, float]:
     if x.numel() == 0:
         return {}
     flat = x.reshape(-1).float()
-    return {"mean": float(flat.mean()), "p50": float(flat.median()),
-            "p99": float(flat.quantile(0.99)) if flat.numel() < 2**24 else float("nan"),
-            "max": float(flat.max())}
+    return {
+        "mean": float(flat.mean()),
+        "p50": float(flat.median()),
+        "p99": float(flat.quantile(0.99)) if flat.numel() < 2**24 else float("nan"),
+        "max": float(flat.max()),
+    }

@@ -30,8 +30,18 @@ from hmpc.controller import (  # noqa: E402
 )
 from hmpc.envs import DressingConfig, DressingEnv  # noqa: E402
 
-DEMO_KEYS = {"mpc", "checkpoints", "scenarios", "horizons", "trials", "max_steps", "out_dir",
-             "seed", "env", "progress"}
+DEMO_KEYS = {
+    "mpc",
+    "checkpoints",
+    "scenarios",
+    "horizons",
+    "trials",
+    "max_steps",
+    "out_dir",
+    "seed",
+    "env",
+    "progress",
+}
 
 
 def _controllers(recipe: dict[str, Any], model, trials: int) -> list[tuple[str, Any]]:
@@ -40,8 +50,12 @@ def _controllers(recipe: dict[str, Any], model, trials: int) -> list[tuple[str, 
     for h in recipe["horizons"]:
         r = copy.deepcopy(mpc)
         r["horizon_steps"] = int(h)
-        out.append((f"MPC {h * keys.CONTROL_DT:.2f} s",
-                    HapticMPCController.from_recipe(r, model=model, batch_size=trials)))
+        out.append(
+            (
+                f"MPC {h * keys.CONTROL_DT:.2f} s",
+                HapticMPCController.from_recipe(r, model=model, batch_size=trials),
+            )
+        )
     out.append(("straight line", StraightLineController.from_recipe(mpc, batch_size=trials)))
     return out
 
@@ -50,26 +64,41 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
     trials = int(recipe["trials"])
     controllers = _controllers(recipe, model, trials)
     B = trials * len(controllers)
-    env = DressingEnv(DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})}),
-                      batch_size=B, seed=int(recipe["seed"]))
+    env = DressingEnv(
+        DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})}),
+        batch_size=B,
+        seed=int(recipe["seed"]),
+    )
     td = env.reset()
     done = torch.zeros(B, dtype=torch.bool)
-    final = {k: torch.zeros(B, dtype=torch.bool) for k in (keys.SUCCESS, keys.SAFETY_STOP,
-                                                          keys.SIM_ERROR)}
+    final = {
+        k: torch.zeros(B, dtype=torch.bool)
+        for k in (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR)
+    }
     pos, force, fmap = [], [], []
     steps = torch.zeros(B, dtype=torch.long)
-    for _ in tqdm(range(int(recipe["max_steps"])), desc=scenario, leave=False,
-                  disable=not recipe.get("progress", True)):
+    for _ in tqdm(
+        range(int(recipe["max_steps"])),
+        desc=scenario,
+        leave=False,
+        disable=not recipe.get("progress", True),
+    ):
         meas = td[keys.MEASUREMENT]
-        action = torch.cat([c.step(meas[i * trials:(i + 1) * trials])
-                            for i, (_, c) in enumerate(controllers)])
+        action = torch.cat(
+            [c.step(meas[i * trials : (i + 1) * trials]) for i, (_, c) in enumerate(controllers)]
+        )
         action[done] = 0.0
         td[keys.ACTION] = action
         nxt = env.step(td)["next"]
         live = ~done
         pos.append(torch.where(live[:, None], nxt[keys.MEASUREMENT][:, keys.POS], torch.nan))
-        force.append(torch.where(live, torch.linalg.vector_norm(
-            nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1), torch.nan))
+        force.append(
+            torch.where(
+                live,
+                torch.linalg.vector_norm(nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1),
+                torch.nan,
+            )
+        )
         fmap.append(nxt[keys.FORCE_MAP])
         for k in final:
             final[k] = torch.where(live, nxt[k][:, 0], final[k])
@@ -82,28 +111,44 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
     rows = []
     for i, (name, _) in enumerate(controllers):
         sl = slice(i * trials, (i + 1) * trials)
-        rows.append({
-            "controller": name,
-            "success_rate": float(final[keys.SUCCESS][sl].float().mean()),
-            "safety_stops": int(final[keys.SAFETY_STOP][sl].sum()),
-            "sim_errors": int(final[keys.SIM_ERROR][sl].sum()),
-            "peak_force_N": float(torch.nan_to_num(force_t[:, sl], nan=0.0).amax(0).mean()),
-            "duration_s": float(steps[sl].float().mean() * keys.CONTROL_DT),
-        })
-    return {"scenario": scenario, "rows": rows, "pos": pos_t, "force": force_t,
-            "force_map": torch.stack(fmap), "names": [n for n, _ in controllers],
-            "trials": trials, "arm": env.participants[0]}
+        rows.append(
+            {
+                "controller": name,
+                "success_rate": float(final[keys.SUCCESS][sl].float().mean()),
+                "safety_stops": int(final[keys.SAFETY_STOP][sl].sum()),
+                "sim_errors": int(final[keys.SIM_ERROR][sl].sum()),
+                "peak_force_N": float(torch.nan_to_num(force_t[:, sl], nan=0.0).amax(0).mean()),
+                "duration_s": float(steps[sl].float().mean() * keys.CONTROL_DT),
+            }
+        )
+    return {
+        "scenario": scenario,
+        "rows": rows,
+        "pos": pos_t,
+        "force": force_t,
+        "force_map": torch.stack(fmap),
+        "names": [n for n, _ in controllers],
+        "trials": trials,
+        "arm": env.participants[0],
+    }
 
 
 def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
     names, trials, arm = res["names"], res["trials"], res["arm"]
     colors = plt.cm.viridis(torch.linspace(0, 0.9, len(names)).numpy())
     fig, axes = plt.subplots(1, 3, figsize=(16, 4.5))
-    for ax, (u, v, title) in zip(axes[:2], ((0, 1, "top-down (X-Y)"), (0, 2, "side (X-Z)")),
-                                 strict=True):
+    for ax, (u, v, title) in zip(
+        axes[:2], ((0, 1, "top-down (X-Y)"), (0, 2, "side (X-Z)")), strict=True
+    ):
         for _, _, a, b, r in arm.capsules():
-            ax.plot([a[u], b[u]], [a[v], b[v]], color="tan", lw=r * 300, alpha=0.5,
-                    solid_capstyle="round")
+            ax.plot(
+                [a[u], b[u]],
+                [a[v], b[v]],
+                color="tan",
+                lw=r * 300,
+                alpha=0.5,
+                solid_capstyle="round",
+            )
         for i, name in enumerate(names):
             for j in range(trials):
                 p = res["pos"][:, i * trials + j]
@@ -115,8 +160,9 @@ def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
     t = torch.arange(res["force"].shape[0]) * keys.CONTROL_DT
     for i, name in enumerate(names):
         for j in range(trials):
-            axes[2].plot(t, res["force"][:, i * trials + j], color=colors[i],
-                         label=name if j == 0 else None)
+            axes[2].plot(
+                t, res["force"][:, i * trials + j], color=colors[i], label=name if j == 0 else None
+            )
     axes[2].axhline(10.0, color="red", ls="--", lw=1, label="10 N stop")
     axes[2].set_xlabel("time [s]")
     axes[2].set_ylabel("|F| at the gripper [N]")
@@ -129,8 +175,13 @@ def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
     # Force map over time of the first trial of the longest horizon.
     k = (len(names) - 2) * trials
     fig, ax = plt.subplots(figsize=(10, 3.5))
-    im = ax.imshow(res["force_map"][:, k].T, aspect="auto", origin="lower", cmap="magma",
-                   extent=(0, float(t[-1]) if len(t) else 1.0, -0.5, keys.N_TAXELS - 0.5))
+    im = ax.imshow(
+        res["force_map"][:, k].T,
+        aspect="auto",
+        origin="lower",
+        cmap="magma",
+        extent=(0, float(t[-1]) if len(t) else 1.0, -0.5, keys.N_TAXELS - 0.5),
+    )
     for edge in (8.5, 24.5):
         ax.axhline(edge, color="white", lw=0.6)
     ax.set_yticks([4, 16.5, 30.5], ["fist", "forearm", "upper arm"])
@@ -166,11 +217,15 @@ def run_demo(recipe: dict[str, Any]) -> dict[str, Any]:
 
 
 def format_table(report: dict[str, Any]) -> str:
-    lines = [f"{'scenario':<10} {'controller':<15} {'success':>8} {'peak |F| N':>11} "
-             f"{'stops':>6} {'time s':>7}"]
+    lines = [
+        f"{'scenario':<10} {'controller':<15} {'success':>8} {'peak |F| N':>11} "
+        f"{'stops':>6} {'time s':>7}"
+    ]
     for scenario, rows in report["scenarios"].items():
         for r in rows:
-            lines.append(f"{scenario:<10} {r['controller']:<15} {r['success_rate']:>8.0%} "
-                         f"{r['peak_force_N']:>11.2f} {r['safety_stops']:>6d} "
-                         f"{r['duration_s']:>7.2f}")
+            lines.append(
+                f"{scenario:<10} {r['controller']:<15} {r['success_rate']:>8.0%} "
+                f"{r['peak_force_N']:>11.2f} {r['safety_stops']:>6d} "
+                f"{r['duration_s']:>7.2f}"
+            )
     return "\n".join(lines)

@@ -232,8 +232,10 @@ def load_dataset(path: str | Path) -> TensorDict:
         try:
             td = TensorDict.load_memmap(chunk)
         except Exception as err:  # tensordict raises KeyError/OSError/RuntimeError here
-            raise ValueError(f"chunk {chunk} is corrupt or partial ({err!r}); delete it and "
-                             "rerun the collection to regenerate it") from err
+            raise ValueError(
+                f"chunk {chunk} is corrupt or partial ({err!r}); delete it and "
+                "rerun the collection to regenerate it"
+            ) from err
         for key in (MEASUREMENT, FORCE_MAP, ACTION, VALID):
             if key not in td.keys():
                 raise ValueError(f"{chunk} has no {key!r} entry")

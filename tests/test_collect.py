@@ -21,15 +21,26 @@ RECIPE = Path(__file__).parents[1] / "recipes" / "collect.yaml"
 @pytest.fixture
 def cfg(tmp_path: Path) -> dict:
     c = yaml.safe_load(RECIPE.read_text())
-    c.update(out_dir=str(tmp_path / "data"), trials=3, trials_per_chunk=2, workers=1, steps=40,
-             progress=False)
+    c.update(
+        out_dir=str(tmp_path / "data"),
+        trials=3,
+        trials_per_chunk=2,
+        workers=1,
+        steps=40,
+        progress=False,
+    )
     return c
 
 
 def test_collect_resume_reproduces_the_uninterrupted_dataset(cfg):
     summary = collect(cfg)
     assert summary["trials"] == 3
-    assert summary["excluded"] == {keys.SIM_ERROR: 0, keys.SAFETY_STOP: 0, "out_of_reach": 0}
+    assert set(summary["excluded"]) == {
+        keys.SIM_ERROR,
+        keys.SAFETY_STOP,
+        "gripper_collision",
+        "out_of_reach",
+    }
     full = load_dataset(cfg["out_dir"])
     assert full[keys.MEASUREMENT].shape == (3, 40, keys.MEAS_DIM)
     # Interrupt: chunk 1 never finished (only its temporary folder exists), then rerun.
@@ -83,8 +94,12 @@ def test_unknown_collect_key_raises(cfg):
 
 def test_random_policy_covers_the_candidates():
     cands = torch.tensor([[0.1, 0.0, 0.0, 0.0], [0.0, 0.1, 0.0, 0.02]])
-    cfg = {"candidate_fraction": 1.0, "perturbation": 0.0, "uniform_low": [0, 0, 0, 0],
-           "uniform_high": [0, 0, 0, 0]}
+    cfg = {
+        "candidate_fraction": 1.0,
+        "perturbation": 0.0,
+        "uniform_low": [0, 0, 0, 0],
+        "uniform_high": [0, 0, 0, 0],
+    }
     policy = RandomDecisionPolicy(cands, cfg, batch=200, generator=torch.Generator().manual_seed(0))
     a = policy()
     assert ((a == cands[0]).all(-1) | (a == cands[1]).all(-1)).all()

@@ -26,25 +26,48 @@ def nanmax(x: torch.Tensor) -> float:
 def run(env: DressingEnv, policy, max_steps: int) -> dict[str, torch.Tensor]:
     """Rolls ``policy(step, env) -> (B, 4)`` until every env is done; stacks the readings."""
     td = env.reset()
-    log: dict[str, list[torch.Tensor]] = {k: [] for k in (
-        "pos", "force", "fmap", "strain", "sdf", "inside", "progress", "done", "safety",
-        "success", "sim_error")}
+    log: dict[str, list[torch.Tensor]] = {
+        k: []
+        for k in (
+            "pos",
+            "force",
+            "fmap",
+            "strain",
+            "sdf",
+            "inside",
+            "progress",
+            "done",
+            "safety",
+            "success",
+            "sim_error",
+        )
+    }
     done = torch.zeros(env.batch_size[0], dtype=torch.bool)
     for t in range(max_steps):
         td[keys.ACTION] = policy(t, env)
         nxt = env.step(td)["next"]
         still = ~done  # readings after an env is done are not part of its trial
-        log["pos"].append(torch.where(still[:, None], nxt[keys.MEASUREMENT][:, keys.POS],
-                                      torch.nan))
-        log["force"].append(torch.where(
-            still, torch.linalg.vector_norm(nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1),
-            torch.nan))
+        log["pos"].append(
+            torch.where(still[:, None], nxt[keys.MEASUREMENT][:, keys.POS], torch.nan)
+        )
+        log["force"].append(
+            torch.where(
+                still,
+                torch.linalg.vector_norm(nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1),
+                torch.nan,
+            )
+        )
         log["fmap"].append(nxt[keys.FORCE_MAP])
         log["strain"].append(env.edge_strain())
         log["sdf"].append(env.arm_signed_distance().amin(-1))
-        for k, key in (("inside", keys.ARM_IN_SLEEVE), ("progress", keys.PROGRESS),
-                       ("safety", keys.SAFETY_STOP), ("success", keys.SUCCESS),
-                       ("sim_error", keys.SIM_ERROR), ("done", "done")):
+        for k, key in (
+            ("inside", keys.ARM_IN_SLEEVE),
+            ("progress", keys.PROGRESS),
+            ("safety", keys.SAFETY_STOP),
+            ("success", keys.SUCCESS),
+            ("sim_error", keys.SIM_ERROR),
+            ("done", "done"),
+        ):
             log[k].append(nxt[key][:, 0])
         done = done | nxt["done"][:, 0]
         if done.all():
@@ -55,6 +78,7 @@ def run(env: DressingEnv, policy, max_steps: int) -> dict[str, torch.Tensor]:
 
 def straight(vz_after: float | None = None, lower_from_x: float = math.inf):
     """+X at SPEED; with ``vz_after``, descend at that speed once past ``lower_from_x``."""
+
     def policy(t: int, env: DressingEnv) -> torch.Tensor:
         a = torch.zeros(env.batch_size[0], 4)
         a[:, 0] = SPEED
@@ -62,6 +86,7 @@ def straight(vz_after: float | None = None, lower_from_x: float = math.inf):
             lowering = env._pos[:, 0] >= lower_from_x
             a[lowering, 2] = vz_after
         return a
+
     return policy
 
 
@@ -142,10 +167,12 @@ def catch_runs():
     """Env 0 goes straight; env 1 starts lowering toward the forearm 8 cm before the fist."""
     env = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=2)
     front = -env.config.participant.fist_radius
+
     def policy(t: int, e: DressingEnv) -> torch.Tensor:
         a = straight()(t, e)
         a[1, 2] = -0.1 if e._pos[1, 0] >= front - 0.08 and e._pos[1, 2] > 0.11 else 0.0
         return a
+
     return env, run(env, policy, 900)
 
 
@@ -175,10 +202,15 @@ def test_catch_lowered_in_time_passes(catch_runs):
 # --- 7: a miss is not success --------------------------------------------------------------------
 def test_miss_is_reported_as_arm_not_in_sleeve():
     env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
+
     def policy(t: int, e: DressingEnv) -> torch.Tensor:
         # Sidestep 25 cm toward -Y, then pull along the forearm beside it.
-        return torch.tensor([[0.0, -0.25, 0.0, 0.0]]) if t < 100 else torch.tensor(
-            [[SPEED * 2, 0.0, 0.0, 0.0]])
+        return (
+            torch.tensor([[0.0, -0.25, 0.0, 0.0]])
+            if t < 100
+            else torch.tensor([[SPEED * 2, 0.0, 0.0, 0.0]])
+        )
+
     log = run(env, policy, 260)
     assert log["pos"][-1, 0, 0].item() > 0.1  # the gripper went well past the fist
     assert not bool(log["inside"].any())
@@ -250,9 +282,11 @@ def test_partial_reset_keeps_other_envs_running(env2):
 
 def test_seed_reproduces_trajectories():
     def rollout(seed: int) -> torch.Tensor:
-        env = DressingEnv(DressingConfig(scenario="random", randomize_participant=True),
-                          batch_size=2, seed=seed)
+        env = DressingEnv(
+            DressingConfig(scenario="random", randomize_participant=True), batch_size=2, seed=seed
+        )
         return env.rollout(15, break_when_any_done=False)[keys.MEASUREMENT]
+
     torch.manual_seed(0)
     a = rollout(7)
     torch.manual_seed(0)
@@ -268,12 +302,12 @@ def test_runs_in_torchrl_collectors():
 
     def make() -> DressingEnv:
         return DressingEnv(DressingConfig(scenario="random"), batch_size=2, seed=1)
+
     collector = Collector(make, policy=None, frames_per_batch=8, total_frames=16)
     batches = list(collector)
     collector.shutdown()
     assert len(batches) == 2 and batches[0][keys.MEASUREMENT].shape[-1] == keys.MEAS_DIM
-    multi = MultiSyncCollector([make, make], policy=None, frames_per_batch=8,
-                                   total_frames=8)
+    multi = MultiSyncCollector([make, make], policy=None, frames_per_batch=8, total_frames=8)
     out = next(iter(multi))
     multi.shutdown()
     assert out["next", keys.FORCE_MAP].shape[-1] == keys.N_TAXELS
@@ -299,3 +333,36 @@ def test_scripted_path_dresses_the_full_arm():
     assert bool(log["success"][-1, 0]), "the seam should pass the elbow"
     arm = env.participants[0]
     assert log["progress"][-1, 0].item() > arm.elbow_arc_length() + arm.elbow_radius
+
+
+def test_gripper_driven_into_the_arm_ends_the_trial():
+    from hmpc.envs.dressing.env import GRIPPER_COLLISION
+
+    env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
+
+    # Straight down onto the forearm from above the wrist.
+    def policy(t: int, e: DressingEnv) -> torch.Tensor:
+        return (
+            torch.tensor([[0.25, 0.0, 0.0, 0.0]])
+            if e._pos[0, 0] < 0.1
+            else torch.tensor([[0.0, 0.0, -0.25, 0.0]])
+        )
+
+    td = env.reset()
+    for _ in range(300):
+        td[keys.ACTION] = policy(0, env)
+        td = env.step(td)["next"]
+        if td["done"].any():
+            break
+    assert bool(td[GRIPPER_COLLISION][0, 0]) and bool(td["terminated"][0, 0])
+    assert not bool(td[keys.SUCCESS][0, 0])
+
+
+def test_random_starts_keep_the_sleeve_clear_of_the_arm():
+    env = DressingEnv(
+        DressingConfig(scenario="random", randomize_participant=True, pose_jitter=0.01),
+        batch_size=16,
+        seed=5,
+    )
+    env.reset()
+    assert env.arm_signed_distance().min().item() > 2 * env.config.solver.contact_thickness

@@ -70,9 +70,7 @@ class Anthropometry:
             raise ValueError("Anthropometry.forearm_length is too short for the fist and elbow")
 
     @classmethod
-    def sample(
-        cls, generator: torch.Generator, pose_jitter: float = 0.0
-    ) -> Anthropometry:
+    def sample(cls, generator: torch.Generator, pose_jitter: float = 0.0) -> Anthropometry:
         """Draws a participant uniformly from ``ANTHROPOMETRY_RANGES``; jitters the fist."""
         u = torch.rand(len(ANTHROPOMETRY_RANGES) + 3, generator=generator, dtype=torch.float64)
         values = {
@@ -134,23 +132,29 @@ class Anthropometry:
         for k in range(8):
             phi = 2 * math.pi * k / 8
             d = torch.tensor(
-                [-math.cos(math.pi / 4), math.sin(math.pi / 4) * math.cos(phi),
-                 math.sin(math.pi / 4) * math.sin(phi)],
+                [
+                    -math.cos(math.pi / 4),
+                    math.sin(math.pi / 4) * math.cos(phi),
+                    math.sin(math.pi / 4) * math.sin(phi),
+                ],
                 dtype=torch.float64,
             )
             pts.append(j["fist"] + r * d)
         # Forearm rings: top, +Y, bottom, -Y.
         around_x = [(0.0, 0.0, 1.0), (0.0, 1.0, 0.0), (0.0, 0.0, -1.0), (0.0, -1.0, 0.0)]
         for frac in (0.2, 0.4, 0.6, 0.8):
-            c = j["fist"] + torch.tensor([frac * self.forearm_length, 0.0, 0.0],
-                                         dtype=torch.float64)
+            c = j["fist"] + torch.tensor(
+                [frac * self.forearm_length, 0.0, 0.0], dtype=torch.float64
+            )
             radius = self.wrist_radius if frac <= 0.5 else self.forearm_radius
             pts += [c + radius * torch.tensor(d, dtype=torch.float64) for d in around_x]
         # Upper-arm rings: top, +X, bottom, -X.
         around_y = [(0.0, 0.0, 1.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0), (-1.0, 0.0, 0.0)]
         for frac in (0.25, 0.5, 0.75):
-            c = j["elbow"] + torch.tensor([0.0, frac * self.upper_arm_length, 0.0],
-                                          dtype=torch.float64)
-            pts += [c + self.upper_arm_radius * torch.tensor(d, dtype=torch.float64)
-                    for d in around_y]
+            c = j["elbow"] + torch.tensor(
+                [0.0, frac * self.upper_arm_length, 0.0], dtype=torch.float64
+            )
+            pts += [
+                c + self.upper_arm_radius * torch.tensor(d, dtype=torch.float64) for d in around_y
+            ]
         return torch.stack(pts)

@@ -71,8 +71,9 @@ def _cross(a: Sequence[torch.Tensor], b: Sequence[torch.Tensor]) -> Vec3:
     return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
 
 
-def _capsule_sdf(x: Sequence[torch.Tensor], a: torch.Tensor, b: torch.Tensor,
-                 radius: torch.Tensor) -> tuple[torch.Tensor, Vec3]:
+def _capsule_sdf(
+    x: Sequence[torch.Tensor], a: torch.Tensor, b: torch.Tensor, radius: torch.Tensor
+) -> tuple[torch.Tensor, Vec3]:
     """Distance (V, B) from points x (3 x (V, B)) to the union of capsules, and unit normals.
 
     Capsule ends a, b are (3, C, B), radius (C, B). One capsule at a time with a running minimum:
@@ -113,8 +114,11 @@ class Colliders:
 
     def _component_major(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """Ends (3, C, B) and radius (C, B), the layout the solver computes in."""
-        return (self.a.permute(2, 1, 0).contiguous(), self.b.permute(2, 1, 0).contiguous(),
-                self.radius.T.contiguous())
+        return (
+            self.a.permute(2, 1, 0).contiguous(),
+            self.b.permute(2, 1, 0).contiguous(),
+            self.radius.T.contiguous(),
+        )
 
 
 @dataclass
@@ -140,11 +144,23 @@ class _Sweep(NamedTuple):
     touches_grasp: tuple[bool, ...]  # (K,) whether colour k reacts on the gripper at all
 
 
-def _substep(x: torch.Tensor, v: torch.Tensor, contact: torch.Tensor, force: torch.Tensor,
-             torque: torch.Tensor, grasp: torch.Tensor, gripper: torch.Tensor,
-             s: torch.Tensor | float, scalars: torch.Tensor | Sequence[float],
-             fall: torch.Tensor, free: torch.Tensor, grasp_index: torch.Tensor, sweep: _Sweep,
-             capsules: torch.Tensor, iterations: int) -> tuple[torch.Tensor, ...]:
+def _substep(
+    x: torch.Tensor,
+    v: torch.Tensor,
+    contact: torch.Tensor,
+    force: torch.Tensor,
+    torque: torch.Tensor,
+    grasp: torch.Tensor,
+    gripper: torch.Tensor,
+    s: torch.Tensor | float,
+    scalars: torch.Tensor | Sequence[float],
+    fall: torch.Tensor,
+    free: torch.Tensor,
+    grasp_index: torch.Tensor,
+    sweep: _Sweep,
+    capsules: torch.Tensor,
+    iterations: int,
+) -> tuple[torch.Tensor, ...]:
     """One XPBD substep, a pure function of its inputs so that it compiles as one graph.
 
     Component-major fields: x, v, contact (3, V, B); force, torque (3, B) accumulators of
@@ -198,8 +214,14 @@ def _substep(x: torch.Tensor, v: torch.Tensor, contact: torch.Tensor, force: tor
     return torch.stack(x_new), v_new, contact, force, torque
 
 
-def _finish(x: torch.Tensor, v: torch.Tensor, contact: torch.Tensor, capsules: torch.Tensor,
-            scale: torch.Tensor, limits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+def _finish(
+    x: torch.Tensor,
+    v: torch.Tensor,
+    contact: torch.Tensor,
+    capsules: torch.Tensor,
+    scale: torch.Tensor,
+    limits: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """The step's contact force (V, B, 3) and divergence flags (B,).
 
     ``contact`` (3, V, B) is the sum of the collision passes' -dx, ``scale`` (V,) is m / (n h^2),
@@ -227,11 +249,14 @@ def _compiled(fn: Callable[..., tuple], key: tuple) -> Callable[..., tuple]:
     compiled = _COMPILED.get(key)
     if compiled is not None:
         return compiled
-    code = types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__,
-                              fn.__defaults__)
+    code = types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__)
     # Partner indices are built in range by the solver: skip inductor's per-load bounds check.
-    compiled = torch.compile(code, fullgraph=True, dynamic=False,
-                             options={"assert_indirect_indexing": False, "size_asserts": False})
+    compiled = torch.compile(
+        code,
+        fullgraph=True,
+        dynamic=False,
+        options={"assert_indirect_indexing": False, "size_asserts": False},
+    )
     _COMPILED[key] = compiled
     return compiled
 
@@ -253,8 +278,14 @@ class ClothSolver:
         torch.Size([1, 3])
     """
 
-    def __init__(self, mesh: SleeveMesh, cfg: SolverConfig, friction: float = 0.5,
-                 device: torch.device | str = "cpu", dtype: torch.dtype = torch.float32):
+    def __init__(
+        self,
+        mesh: SleeveMesh,
+        cfg: SolverConfig,
+        friction: float = 0.5,
+        device: torch.device | str = "cpu",
+        dtype: torch.dtype = torch.float32,
+    ):
         self.mesh, self.cfg, self.friction = mesh, cfg, friction
         self.device, self.dtype = torch.device(device), dtype
         V = mesh.n_vertices
@@ -268,8 +299,9 @@ class ClothSolver:
         self.grasp_weight = float(mesh.mass[mesh.grasp].sum())
         self.gravity = torch.tensor([0.0, 0.0, -cfg.gravity], device=self.device, dtype=dtype)
         self._free = (~grasped).to(dtype)[:, None]  # (V, 1)
-        self._limits = torch.tensor([cfg.max_speed**2, -cfg.max_penetration], device=self.device,
-                                    dtype=dtype)
+        self._limits = torch.tensor(
+            [cfg.max_speed**2, -cfg.max_penetration], device=self.device, dtype=dtype
+        )
         self._build_sweep(mesh)
         self._sweep_h2: tuple[float, _Sweep] | None = None
 
@@ -311,14 +343,23 @@ class ClothSolver:
             denom = self._wsum + self._compliance / h2
             coef = torch.stack([self._rest, denom, self._weight])[..., None]
             grasp_coef = torch.stack([self._rest[:, g], denom[:, g], self._react])[..., None]
-            sweep = _Sweep(self._partner, coef, self._partner[:, g].contiguous(), grasp_coef,
-                           self._touches)
+            sweep = _Sweep(
+                self._partner, coef, self._partner[:, g].contiguous(), grasp_coef, self._touches
+            )
             self._sweep_h2 = (h2, sweep)
         return self._sweep_h2[1]
 
-    def step(self, x: torch.Tensor, v: torch.Tensor, grasp_from: torch.Tensor,
-             grasp_to: torch.Tensor, gripper_from: torch.Tensor, gripper_to: torch.Tensor,
-             colliders: Colliders, dt: float) -> StepResult:
+    def step(
+        self,
+        x: torch.Tensor,
+        v: torch.Tensor,
+        grasp_from: torch.Tensor,
+        grasp_to: torch.Tensor,
+        gripper_from: torch.Tensor,
+        gripper_to: torch.Tensor,
+        colliders: Colliders,
+        dt: float,
+    ) -> StepResult:
         """Advances x, v (V, B, 3) in place by ``dt``.
 
         The pinched vertices move linearly from ``grasp_from`` to ``grasp_to`` (G, B, 3) and the
@@ -348,18 +389,42 @@ class ClothSolver:
             # next substep) reuses the compiled kernels instead of specialising on the value.
             scalars = torch.tensor(scalars, device=x.device, dtype=x.dtype)
             fractions = list(torch.tensor(fractions, device=x.device, dtype=x.dtype).unbind())
-            key = (V, B, grasp_from.shape[0], capsules.shape[1], x.device, x.dtype,
-                   torch.get_num_threads(), sweep.touches_grasp, cfg.iterations)
+            key = (
+                V,
+                B,
+                grasp_from.shape[0],
+                capsules.shape[1],
+                x.device,
+                x.dtype,
+                torch.get_num_threads(),
+                sweep.touches_grasp,
+                cfg.iterations,
+            )
             substep, finish = _compiled(_substep, key), _compiled(_finish, key)
             # Compiling happens in the first call: make a failure raise, never run eagerly.
             strict = torch._dynamo.config.patch(suppress_errors=False)
         with strict:
             for s in fractions:
                 xs, vs, contact, force, torque = substep(
-                    xs, vs, contact, force, torque, grasp, gripper, s, scalars, fall,
-                    self._free, self.grasp_index, sweep, capsules, cfg.iterations)
-            contact, diverged = finish(xs, vs, contact, capsules, self.mass / (n * h2),
-                                       self._limits)
+                    xs,
+                    vs,
+                    contact,
+                    force,
+                    torque,
+                    grasp,
+                    gripper,
+                    s,
+                    scalars,
+                    fall,
+                    self._free,
+                    self.grasp_index,
+                    sweep,
+                    capsules,
+                    cfg.iterations,
+                )
+            contact, diverged = finish(
+                xs, vs, contact, capsules, self.mass / (n * h2), self._limits
+            )
         x.copy_(xs.movedim(0, -1))
         v.copy_(vs.movedim(0, -1))
         scale = 1.0 / (n * h2)

@@ -32,6 +32,8 @@ ACTION_LOW = (-0.25, -0.25, -0.25, -0.02)
 ACTION_HIGH = (0.25, 0.25, 0.25, 0.02)
 REACHED_ELBOW_X = "reached_elbow_x"
 OUT_OF_REACH = "out_of_reach"
+GRIPPER_COLLISION = "gripper_collision"  # the gripper itself touched the arm
+GRIPPER_CLEARANCE = 0.02  # m: the gripper's half height; closer to the skin is a collision
 COMPLETE = "dressing_complete"
 
 
@@ -55,8 +57,9 @@ class DressingConfig:
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
         if not (self.force_limit > 0 and self.max_steps > 0 and self.velocity_noise >= 0):
-            raise ValueError("DressingConfig: force_limit and max_steps must be > 0, "
-                             "velocity_noise >= 0")
+            raise ValueError(
+                "DressingConfig: force_limit and max_steps must be > 0, velocity_noise >= 0"
+            )
         if any(lo >= hi for lo, hi in zip(self.workspace_low, self.workspace_high, strict=True)):
             raise ValueError("DressingConfig.workspace_low must be below workspace_high")
 
@@ -84,8 +87,9 @@ def _dataclass_from_dict(cls: type, d: dict[str, Any], where: str) -> Any:
 
 
 @functools.lru_cache(maxsize=8)
-def settled_sleeve(garment: GarmentConfig, solver_cfg: SolverConfig, steps: int,
-                   device: str) -> tuple[torch.Tensor, torch.Tensor]:
+def settled_sleeve(
+    garment: GarmentConfig, solver_cfg: SolverConfig, steps: int, device: str
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Hangs one sleeve from a still gripper at the origin, far from any arm.
 
     Returns the rest shape (V, 3) in the gripper frame and the wrench (6,) it exerts at rest.
@@ -135,13 +139,19 @@ class DressingEnv(EnvBase):
         torch.Size([2, 13])
     """
 
-    def __init__(self, config: DressingConfig | None = None, batch_size: int = 1,
-                 device: torch.device | str = "cpu", seed: int | None = None):
+    def __init__(
+        self,
+        config: DressingConfig | None = None,
+        batch_size: int = 1,
+        device: torch.device | str = "cpu",
+        seed: int | None = None,
+    ):
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.config = config or DressingConfig()
         self.mesh = build_sleeve(self.config.garment)
-        self.solver = ClothSolver(self.mesh, self.config.solver, self.config.garment.friction,
-                                  device=self.device)
+        self.solver = ClothSolver(
+            self.mesh, self.config.solver, self.config.garment.friction, device=self.device
+        )
         self.dt = keys.CONTROL_DT
         self._generator = torch.Generator().manual_seed(0 if seed is None else seed)
         B, V, dev = batch_size, self.mesh.n_vertices, self.device
@@ -165,10 +175,13 @@ class DressingEnv(EnvBase):
     # --- specs -----------------------------------------------------------------------------
     def _make_specs(self) -> None:
         B, dev = self.batch_size, self.device
+
         def vec(n: int) -> Unbounded:
             return Unbounded(shape=(*B, n), dtype=torch.float32, device=dev)
+
         def flag() -> Bounded:
             return Bounded(low=0, high=1, shape=(*B, 1), dtype=torch.bool, device=dev)
+
         self.observation_spec = Composite(
             {
                 keys.MEASUREMENT: vec(keys.MEAS_DIM),
@@ -182,6 +195,7 @@ class DressingEnv(EnvBase):
                 keys.SAFETY_STOP: flag(),
                 keys.SUCCESS: flag(),
                 OUT_OF_REACH: flag(),
+                GRIPPER_COLLISION: flag(),
                 COMPLETE: flag(),
                 REACHED_ELBOW_X: flag(),
             },
@@ -205,12 +219,24 @@ class DressingEnv(EnvBase):
         z = lambda n: torch.zeros(*B, n, device=self.device)  # noqa: E731
         f = lambda: torch.zeros(*B, 1, dtype=torch.bool, device=self.device)  # noqa: E731
         return TensorDict(
-            {keys.MEASUREMENT: z(keys.MEAS_DIM), keys.FORCE_MAP: z(keys.N_TAXELS),
-             keys.UNTARED_WRENCH: z(6), keys.PART_FORCE: z(3), keys.PROGRESS: z(1),
-             keys.SEAM_POSITION: z(3), keys.ARM_IN_SLEEVE: f(), keys.SIM_ERROR: f(),
-             keys.SAFETY_STOP: f(), keys.SUCCESS: f(), OUT_OF_REACH: f(), COMPLETE: f(),
-             REACHED_ELBOW_X: f()},
-            batch_size=B, device=self.device,
+            {
+                keys.MEASUREMENT: z(keys.MEAS_DIM),
+                keys.FORCE_MAP: z(keys.N_TAXELS),
+                keys.UNTARED_WRENCH: z(6),
+                keys.PART_FORCE: z(3),
+                keys.PROGRESS: z(1),
+                keys.SEAM_POSITION: z(3),
+                keys.ARM_IN_SLEEVE: f(),
+                keys.SIM_ERROR: f(),
+                keys.SAFETY_STOP: f(),
+                keys.SUCCESS: f(),
+                OUT_OF_REACH: f(),
+                GRIPPER_COLLISION: f(),
+                COMPLETE: f(),
+                REACHED_ELBOW_X: f(),
+            },
+            batch_size=B,
+            device=self.device,
         )
 
     # --- scene building and reset randomisation --------------------------------------------
@@ -256,6 +282,28 @@ class DressingEnv(EnvBase):
             self.participants[b] = arm
             self.scenes[b].build_arm(arm)
 
+    def _draw_start(self, b: int, tries: int = 50) -> torch.Tensor:
+        """A start pose for env b; random starts whose hanging sleeve would touch the arm are
+        redrawn (the fixed scenario starts are used as they are)."""
+        for _ in range(tries):
+            start = start_position(
+                self.config.scenario, self.participants[b], self.rim_drop, self._generator
+            ).to(self.device, torch.float32)
+            if self.config.scenario != "random":
+                return start
+            one = Colliders(
+                self._colliders.a[b : b + 1],
+                self._colliders.b[b : b + 1],
+                self._colliders.radius[b : b + 1],
+            )
+            sdf, _ = one.signed_distance((self._rest_shape + start)[:, None])
+            if sdf.min() > 2 * self.config.solver.contact_thickness:
+                return start
+        raise RuntimeError(
+            f"no random start clear of the arm in {tries} draws: the start box "
+            "in envs/dressing/scenarios.py overlaps this participant's arm"
+        )
+
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         B = self.batch_size[0]
         mask = torch.ones(B, dtype=torch.bool)
@@ -264,8 +312,7 @@ class DressingEnv(EnvBase):
         self._randomize_participants(mask)
         self._load_arms(mask)
         for b in torch.nonzero(mask).flatten().tolist():
-            start = start_position(self.config.scenario, self.participants[b], self.rim_drop,
-                                   self._generator).to(self.device, torch.float32)
+            start = self._draw_start(b)
             self._pos[b] = start
             self._x[:, b] = self._rest_shape + start
             self.scenes[b].set_gripper_pose(start, 0.0)
@@ -288,8 +335,10 @@ class DressingEnv(EnvBase):
     # --- stepping ---------------------------------------------------------------------------
     def _validate_action(self, action: torch.Tensor) -> torch.Tensor:
         if action.shape != (*self.batch_size, keys.ACTION_DIM):
-            raise ValueError(f"action must have shape {(*self.batch_size, keys.ACTION_DIM)}, "
-                             f"got {tuple(action.shape)}")
+            raise ValueError(
+                f"action must have shape {(*self.batch_size, keys.ACTION_DIM)}, "
+                f"got {tuple(action.shape)}"
+            )
         if not torch.isfinite(action).all():
             raise ValueError("action contains NaN or inf")
         low, high = self.action_spec.space.low, self.action_spec.space.high
@@ -307,8 +356,9 @@ class DressingEnv(EnvBase):
             self.scenes[b].set_gripper_pose(pos1[b], float(yaw1[b]))
         grasp0 = pos0 + torch.einsum("bij,gj->gbi", _yaw_matrix(yaw0), self._grasp_local)
         grasp1 = pos1 + torch.einsum("bij,gj->gbi", _yaw_matrix(yaw1), self._grasp_local)
-        out = self.solver.step(self._x, self._v, grasp0, grasp1, pos0, pos1, self._colliders,
-                               self.dt)
+        out = self.solver.step(
+            self._x, self._v, grasp0, grasp1, pos0, pos1, self._colliders, self.dt
+        )
         self._pos, self._yaw = pos1, yaw1
         self._steps += 1
         return self._observe(velocity, out)
@@ -330,19 +380,21 @@ class DressingEnv(EnvBase):
         low = torch.tensor(cfg.workspace_low, device=self.device)
         high = torch.tensor(cfg.workspace_high, device=self.device)
         out_of_reach = ((self._pos < low) | (self._pos > high)).any(-1)
+        grip_sdf, _ = self._colliders.signed_distance(self._pos[None])
+        collision = grip_sdf[0] < GRIPPER_CLEARANCE
         complete = inside & (progress >= self._shoulder_arc - self._shoulder_r)
         reached = self._pos[:, 0] >= self._elbow_x
         self._passed |= seam_passed_elbow(progress, inside, self._elbow_arc, self._elbow_r)
-        clean = ~(safety | sim_error)
+        clean = ~(safety | sim_error | collision)
         if cfg.scenario == "full_arm":
             success = self._passed & clean
-            terminated = safety | sim_error | out_of_reach | complete
+            terminated = safety | sim_error | collision | out_of_reach | complete
         elif cfg.scenario == "catch":
             success = reached & clean
-            terminated = safety | sim_error | out_of_reach | reached
+            terminated = safety | sim_error | collision | out_of_reach | reached
         else:
             success = torch.zeros_like(safety)
-            terminated = safety | sim_error | out_of_reach
+            terminated = safety | sim_error | collision | out_of_reach
         truncated = (self._steps >= cfg.max_steps) & ~terminated
         col = lambda t: t[:, None]  # noqa: E731
         obs = TensorDict(
@@ -350,8 +402,11 @@ class DressingEnv(EnvBase):
                 keys.MEASUREMENT: torch.nan_to_num(meas),
                 keys.FORCE_MAP: torch.nan_to_num(fmap),
                 keys.UNTARED_WRENCH: torch.nan_to_num(untared),
-                keys.PART_FORCE: torch.nan_to_num(torch.stack(
-                    [fmap[:, :9].sum(-1), fmap[:, 9:25].sum(-1), fmap[:, 25:].sum(-1)], -1)),
+                keys.PART_FORCE: torch.nan_to_num(
+                    torch.stack(
+                        [fmap[:, :9].sum(-1), fmap[:, 9:25].sum(-1), fmap[:, 25:].sum(-1)], -1
+                    )
+                ),
                 keys.PROGRESS: col(progress),
                 keys.SEAM_POSITION: torch.nan_to_num(rim.mean(1)),
                 keys.ARM_IN_SLEEVE: col(inside),
@@ -359,10 +414,12 @@ class DressingEnv(EnvBase):
                 keys.SAFETY_STOP: col(safety),
                 keys.SUCCESS: col(success),
                 OUT_OF_REACH: col(out_of_reach),
+                GRIPPER_COLLISION: col(collision),
                 COMPLETE: col(complete),
                 REACHED_ELBOW_X: col(reached),
             },
-            batch_size=self.batch_size, device=self.device,
+            batch_size=self.batch_size,
+            device=self.device,
         )
         self._obs = obs
         result = obs.clone()

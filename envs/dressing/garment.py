@@ -42,8 +42,9 @@ class GarmentConfig:
 
     def __post_init__(self) -> None:
         if self.n_around % 4 != 0 or self.n_around < 8:
-            raise ValueError(f"GarmentConfig.n_around must be a multiple of 4 >= 8, "
-                             f"got {self.n_around}")
+            raise ValueError(
+                f"GarmentConfig.n_around must be a multiple of 4 >= 8, got {self.n_around}"
+            )
         if self.n_rings < 4:
             raise ValueError(f"GarmentConfig.n_rings must be >= 4, got {self.n_rings}")
         for name in ("opening_radius", "cuff_radius", "length", "areal_density"):
@@ -117,28 +118,47 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
 
     flat_i, flat_j = ii.reshape(-1), jj.reshape(-1)
     # Stretch around each ring and along the sleeve; two colours each by parity.
-    add("ring", vid(flat_i, flat_j), vid(flat_i, flat_j + 1), cfg.stretch_compliance,
-        [flat_j % 2 == 0, flat_j % 2 == 1])
+    add(
+        "ring",
+        vid(flat_i, flat_j),
+        vid(flat_i, flat_j + 1),
+        cfg.stretch_compliance,
+        [flat_j % 2 == 0, flat_j % 2 == 1],
+    )
     ax = flat_i < nr - 1
-    add("axial", vid(flat_i[ax], flat_j[ax]), vid(flat_i[ax] + 1, flat_j[ax]),
-        cfg.stretch_compliance, [flat_i[ax] % 2 == 0, flat_i[ax] % 2 == 1])
+    add(
+        "axial",
+        vid(flat_i[ax], flat_j[ax]),
+        vid(flat_i[ax] + 1, flat_j[ax]),
+        cfg.stretch_compliance,
+        [flat_i[ax] % 2 == 0, flat_i[ax] % 2 == 1],
+    )
     # Shear: both diagonals of each quad.
     si, sj = flat_i[ax], flat_j[ax]
-    add("shear", vid(si, sj), vid(si + 1, sj + 1), cfg.shear_compliance,
-        [si % 2 == 0, si % 2 == 1])
-    add("shear", vid(si, sj + 1), vid(si + 1, sj), cfg.shear_compliance,
-        [si % 2 == 0, si % 2 == 1])
+    add("shear", vid(si, sj), vid(si + 1, sj + 1), cfg.shear_compliance, [si % 2 == 0, si % 2 == 1])
+    add("shear", vid(si, sj + 1), vid(si + 1, sj), cfg.shear_compliance, [si % 2 == 0, si % 2 == 1])
+
     # Bending as skip-one distances; the opening's ring is the stiffer hem.
     def ring_bend_compliance(a: torch.Tensor) -> torch.Tensor:
         on_rim = a < na
         return torch.where(on_rim, cfg.hem_bend_compliance, cfg.bend_compliance).double()
 
-    add("bend", vid(flat_i, flat_j), vid(flat_i, flat_j + 2), ring_bend_compliance,
-        [(flat_j // 2) % 2 == 0, (flat_j // 2) % 2 == 1])
+    add(
+        "bend",
+        vid(flat_i, flat_j),
+        vid(flat_i, flat_j + 2),
+        ring_bend_compliance,
+        [(flat_j // 2) % 2 == 0, (flat_j // 2) % 2 == 1],
+    )
     bx = flat_i < nr - 2
     bi, bj = flat_i[bx], flat_j[bx]
-    add("bend", vid(bi, bj), vid(bi + 2, bj), cfg.bend_compliance,
-        [(bi // 2) % 2 == 0, (bi // 2) % 2 == 1])
+    add(
+        "bend",
+        vid(bi, bj),
+        vid(bi + 2, bj),
+        cfg.bend_compliance,
+        [(bi // 2) % 2 == 0, (bi // 2) % 2 == 1],
+    )
 
     # Lumped mass: each quad's area split among its four corners.
     q00 = vid(si, sj)
@@ -157,8 +177,9 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
     rim = vid(torch.zeros(na, dtype=torch.long), torch.arange(na))
     rim_arc = torch.arange(-cfg.grasp_half_width, cfg.grasp_half_width + 1)
     behind = torch.arange(-cfg.grasp_half_width + 1, cfg.grasp_half_width)
-    grasp = torch.cat([vid(torch.zeros_like(rim_arc), rim_arc),
-                       vid(torch.ones_like(behind), behind)])
+    grasp = torch.cat(
+        [vid(torch.zeros_like(rim_arc), rim_arc), vid(torch.ones_like(behind), behind)]
+    )
     return SleeveMesh(
         rest_positions=pos,
         mass=mass,

@@ -18,7 +18,10 @@ from hmpc.envs.dressing.anthropometry import Anthropometry
 SCENARIOS = ("random", "full_arm", "catch")
 START_GAP = 0.15  # m between the fist's front and the opening
 FULL_ARM_CLEARANCE = 0.10  # m between the fist's top and the gripper
-RANDOM_BOX = ((-0.20, -0.06, -0.02), (-0.05, 0.06, 0.20))  # (low, high) offset from the fist front
+# (low, high) offset of the random start from the fist's front: above the arm (the opening hangs
+# ~0.18 m below the gripper), so that starts range from passing under the fist to missing over it.
+# Starts whose hanging sleeve would touch the arm are redrawn (DressingEnv._reset).
+RANDOM_BOX = ((-0.25, -0.06, 0.06), (-0.05, 0.06, 0.22))
 
 
 def check_scenario(name: str) -> str:
@@ -27,14 +30,16 @@ def check_scenario(name: str) -> str:
     return name
 
 
-def start_position(name: str, arm: Anthropometry, rim_drop: float,
-                   generator: torch.Generator) -> torch.Tensor:
+def start_position(
+    name: str, arm: Anthropometry, rim_drop: float, generator: torch.Generator
+) -> torch.Tensor:
     """Gripper start (3,) float64. ``rim_drop``: how far the settled rim hangs below the gripper."""
     fist = torch.tensor(arm.fist_center, dtype=torch.float64)
     front = fist - torch.tensor([arm.fist_radius, 0.0, 0.0], dtype=torch.float64)
     if name == "full_arm":
-        return front + torch.tensor([-START_GAP, 0.0, arm.fist_radius + FULL_ARM_CLEARANCE],
-                                    dtype=torch.float64)
+        return front + torch.tensor(
+            [-START_GAP, 0.0, arm.fist_radius + FULL_ARM_CLEARANCE], dtype=torch.float64
+        )
     if name == "catch":
         return front + torch.tensor([-START_GAP, 0.0, rim_drop], dtype=torch.float64)
     low, high = (torch.tensor(b, dtype=torch.float64) for b in RANDOM_BOX)
@@ -42,7 +47,11 @@ def start_position(name: str, arm: Anthropometry, rim_drop: float,
     return front + low + (high - low) * u
 
 
-def seam_passed_elbow(progress: torch.Tensor, inside: torch.Tensor,
-                      elbow_arc: torch.Tensor, elbow_radius: torch.Tensor) -> torch.Tensor:
+def seam_passed_elbow(
+    progress: torch.Tensor,
+    inside: torch.Tensor,
+    elbow_arc: torch.Tensor,
+    elbow_radius: torch.Tensor,
+) -> torch.Tensor:
     """The seam's piercing point lies beyond the elbow by more than the elbow's radius."""
     return inside & (progress > elbow_arc + elbow_radius)

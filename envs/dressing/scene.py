@@ -68,8 +68,9 @@ class DressingScene:
             if length < 1e-9:
                 builder.add_sphere_collision(sapien.Pose(a.tolist()), radius=radius)
             else:
-                builder.add_capsule_collision(_pose_from_segment(a, b), radius=radius,
-                                              half_length=0.5 * length)
+                builder.add_capsule_collision(
+                    _pose_from_segment(a, b), radius=radius, half_length=0.5 * length
+                )
             self.parts.append(part)
         self.arm_actor = builder.build_static(name="arm")
         self.arm = arm
@@ -89,8 +90,10 @@ class DressingScene:
                 a_list.append(pose.p)
                 b_list.append(pose.p)
             else:
-                raise TypeError(f"arm collision shape {type(shape).__name__} is not supported "
-                                "by the cloth solver (spheres and capsules only)")
+                raise TypeError(
+                    f"arm collision shape {type(shape).__name__} is not supported "
+                    "by the cloth solver (spheres and capsules only)"
+                )
             r_list.append(shape.radius)
         as_t = lambda v: torch.as_tensor(np.asarray(v), dtype=torch.float64)  # noqa: E731
         return as_t(a_list), as_t(b_list), as_t(r_list)

@@ -35,8 +35,11 @@ def rim_piercing(rim: torch.Tensor, centerline: torch.Tensor) -> tuple[torch.Ten
     seg = p1 - p0
     e1, e2 = (v1 - v0)[:, None], (v2 - v0)[:, None]  # (B, 1, R, 3)
     dvec = seg[:, :, None]  # (B, S, 1, 3)
-    pvec = torch.linalg.cross(dvec.expand_as(e2.expand(-1, seg.shape[1], -1, -1)),
-                              e2.expand(-1, seg.shape[1], -1, -1), dim=-1)
+    pvec = torch.linalg.cross(
+        dvec.expand_as(e2.expand(-1, seg.shape[1], -1, -1)),
+        e2.expand(-1, seg.shape[1], -1, -1),
+        dim=-1,
+    )
     det = (e1 * pvec).sum(-1)
     ok = det.abs() > 1e-12
     inv = torch.where(ok, 1.0 / torch.where(ok, det, torch.ones_like(det)), torch.zeros_like(det))
