@@ -35,15 +35,6 @@ from hmpc.modules import (
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny recurrent ops are latency-bound: extra threads only spin (and stall on busy CPUs)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 def _normalizer(shape, seed: int, scale: float = 1.0) -> Normalizer:
     g = torch.Generator().manual_seed(seed)
     data = torch.randn(64, *shape, generator=g) * scale * (1 + torch.rand(shape, generator=g))

@@ -41,15 +41,6 @@ QUIET = {"logger": "none", "progress": False}
 TINY = {"hidden_size": 8, "num_layers": 1}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def one_thread():
-    """Tiny recurrent ops are latency-bound: extra threads only spin (and stall on busy CPUs)."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
-
-
 @pytest.fixture(scope="module")
 def dataset() -> TensorDict:
     return make_dataset(n_trials=96, n_blocks=6)
