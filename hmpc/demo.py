@@ -29,6 +29,7 @@ from hmpc.controller import (  # noqa: E402
     load_recipe,
 )
 from hmpc.envs import DressingConfig, DressingEnv  # noqa: E402
+from hmpc.envs.dressing.env import GRIPPER_COLLISION  # noqa: E402
 
 DEMO_KEYS = {
     "mpc",
@@ -73,7 +74,7 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
     done = torch.zeros(B, dtype=torch.bool)
     final = {
         k: torch.zeros(B, dtype=torch.bool)
-        for k in (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR)
+        for k in (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION)
     }
     pos, force, fmap = [], [], []
     steps = torch.zeros(B, dtype=torch.long)
@@ -117,6 +118,7 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
                 "success_rate": float(final[keys.SUCCESS][sl].float().mean()),
                 "safety_stops": int(final[keys.SAFETY_STOP][sl].sum()),
                 "sim_errors": int(final[keys.SIM_ERROR][sl].sum()),
+                "gripper_collisions": int(final[GRIPPER_COLLISION][sl].sum()),
                 "peak_force_N": float(torch.nan_to_num(force_t[:, sl], nan=0.0).amax(0).mean()),
                 "duration_s": float(steps[sl].float().mean() * keys.CONTROL_DT),
             }
@@ -219,13 +221,14 @@ def run_demo(recipe: dict[str, Any]) -> dict[str, Any]:
 def format_table(report: dict[str, Any]) -> str:
     lines = [
         f"{'scenario':<10} {'controller':<15} {'success':>8} {'peak |F| N':>11} "
-        f"{'stops':>6} {'time s':>7}"
+        f"{'10N stops':>9} {'collisions':>10} {'sim errors':>10} {'time s':>7}"
     ]
     for scenario, rows in report["scenarios"].items():
         for r in rows:
             lines.append(
                 f"{scenario:<10} {r['controller']:<15} {r['success_rate']:>8.0%} "
-                f"{r['peak_force_N']:>11.2f} {r['safety_stops']:>6d} "
+                f"{r['peak_force_N']:>11.2f} {r['safety_stops']:>9d} "
+                f"{r['gripper_collisions']:>10d} {r['sim_errors']:>10d} "
                 f"{r['duration_s']:>7.2f}"
             )
     return "\n".join(lines)
