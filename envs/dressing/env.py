@@ -165,10 +165,10 @@ class DressingEnv(EnvBase):
         self._yaw = torch.zeros(B, device=dev)
         self._steps = torch.zeros(B, dtype=torch.long, device=dev)
         self._passed = torch.zeros(B, dtype=torch.bool, device=dev)
+        self._make_specs()
         self._obs = self._empty_observation()
         self._settle()
         self._load_arms(torch.ones(B, dtype=torch.bool))
-        self._make_specs()
         if seed is not None:
             self.set_seed(seed)
 
@@ -214,30 +214,9 @@ class DressingEnv(EnvBase):
             {"done": flag(), "terminated": flag(), "truncated": flag()}, shape=B, device=dev
         )
 
-    def _empty_observation(self) -> TensorDict:
-        B = self.batch_size
-        z = lambda n: torch.zeros(*B, n, device=self.device)  # noqa: E731
-        f = lambda: torch.zeros(*B, 1, dtype=torch.bool, device=self.device)  # noqa: E731
-        return TensorDict(
-            {
-                keys.MEASUREMENT: z(keys.MEAS_DIM),
-                keys.FORCE_MAP: z(keys.N_TAXELS),
-                keys.UNTARED_WRENCH: z(6),
-                keys.PART_FORCE: z(3),
-                keys.PROGRESS: z(1),
-                keys.SEAM_POSITION: z(3),
-                keys.ARM_IN_SLEEVE: f(),
-                keys.SIM_ERROR: f(),
-                keys.SAFETY_STOP: f(),
-                keys.SUCCESS: f(),
-                OUT_OF_REACH: f(),
-                GRIPPER_COLLISION: f(),
-                COMPLETE: f(),
-                REACHED_ELBOW_X: f(),
-            },
-            batch_size=B,
-            device=self.device,
-        )
+    def _empty_observation(self) -> TensorDictBase:
+        """All observation entries zero / False: the state of a freshly reset env."""
+        return self.observation_spec.zero()
 
     # --- scene building and reset randomisation --------------------------------------------
     def _settle(self) -> None:
