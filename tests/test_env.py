@@ -366,3 +366,25 @@ def test_random_starts_keep_the_sleeve_clear_of_the_arm():
     )
     env.reset()
     assert env.arm_signed_distance().min().item() > 2 * env.config.solver.contact_thickness
+
+
+def test_state_round_trip_clones_a_trial():
+    cfg = DressingConfig(scenario="random", randomize_participant=True, velocity_noise=0.0)
+    a = DressingEnv(cfg, batch_size=2, seed=11)
+    td = a.reset()
+    push = torch.tensor([[0.1, 0.02, -0.03, 0.01], [0.08, -0.05, 0.0, -0.01]])
+    for _ in range(15):
+        td[keys.ACTION] = push
+        td = a.step(td)["next"]
+    b = DressingEnv(cfg, batch_size=2, seed=99)
+    b.reset()
+    b.set_state(a.get_state(), list(a.participants))
+    assert b.participants == a.participants
+    ta, tb = td.clone(), td.clone()
+    for _ in range(10):
+        ta[keys.ACTION], tb[keys.ACTION] = push, push
+        ta, tb = a.step(ta)["next"], b.step(tb)["next"]
+        assert torch.equal(ta[keys.MEASUREMENT], tb[keys.MEASUREMENT])
+        assert torch.equal(ta[keys.FORCE_MAP], tb[keys.FORCE_MAP])
+    with pytest.raises(ValueError, match="batch size"):
+        b.set_state(a.get_state()[:1], list(a.participants))

@@ -408,6 +408,54 @@ class DressingEnv(EnvBase):
         result.set("done", col(terminated | truncated))
         return result
 
+    # --- simulator state, for cloning trials (e.g. an oracle planner) --------------------------
+    def get_state(self) -> TensorDict:
+        """Everything that determines the next steps of each env, batch ``(B,)`` (a copy).
+
+        The cloth is stored env-major ``(B, V, 3)``; ``participants`` are not tensors and are
+        returned by the attribute of the same name.
+        """
+        td = TensorDict(
+            {
+                "cloth_x": self._x.transpose(0, 1),
+                "cloth_v": self._v.transpose(0, 1),
+                "gripper_position": self._pos,
+                "gripper_yaw": self._yaw,
+                "steps": self._steps,
+                "seam_passed": self._passed,
+                "observation": self._obs,
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
+        return td.clone()
+
+    def set_state(self, state: TensorDictBase, participants: list[Anthropometry]) -> None:
+        """Loads ``get_state`` output (same batch size) and the participants it belongs to.
+
+        Each env's SAPIEN arm is rebuilt for its participant and the colliders re-read, so the
+        solver and the scene stay in step. The random generator is not part of the state.
+        """
+        if state.batch_size != self.batch_size or len(participants) != self.batch_size[0]:
+            raise ValueError(
+                f"state and participants must have batch size {tuple(self.batch_size)}, got "
+                f"{tuple(state.batch_size)} and {len(participants)} participants"
+            )
+        for b, arm in enumerate(participants):
+            if arm != self.participants[b]:
+                self.participants[b] = arm
+                self.scenes[b].build_arm(arm)
+        self._load_arms(torch.ones(self.batch_size[0], dtype=torch.bool))
+        self._x.copy_(state["cloth_x"].transpose(0, 1))
+        self._v.copy_(state["cloth_v"].transpose(0, 1))
+        self._pos = state["gripper_position"].clone()
+        self._yaw = state["gripper_yaw"].clone()
+        self._steps = state["steps"].clone()
+        self._passed = state["seam_passed"].clone()
+        self._obs = state["observation"].clone()
+        for b in range(self.batch_size[0]):
+            self.scenes[b].set_gripper_pose(self._pos[b], float(self._yaw[b]))
+
     # --- read-outs for plots and tests -------------------------------------------------------
     def cloth_positions(self) -> torch.Tensor:
         """(B, V, 3) current cloth vertex positions."""
