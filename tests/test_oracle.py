@@ -1,0 +1,41 @@
+"""The oracle planner scores candidates on exact clones of the simulator."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+import yaml
+
+from hmpc import keys
+from hmpc.candidates import CandidateSet
+from hmpc.cost import HapticCost
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.oracle import OraclePlanner
+
+RECIPE = yaml.safe_load((Path(__file__).parents[1] / "recipes" / "mpc.yaml").read_text())
+
+
+def test_oracle_costs_are_true_rollouts_and_it_picks_the_minimum():
+    cfg = DressingConfig(scenario="full_arm", velocity_noise=0.0)
+    env = DressingEnv(cfg, batch_size=1)
+    td = env.reset()
+    for _ in range(40):  # move into the sleeve so that forces differ between candidates
+        td[keys.ACTION] = torch.tensor([[0.25, 0.0, 0.0, 0.0]])
+        td = env.step(td)["next"]
+    candidates = CandidateSet.from_config(RECIPE["candidates"])
+    cost = HapticCost.from_config(RECIPE["cost"])
+    oracle = OraclePlanner(cfg, 1, candidates, cost, horizon_steps=5)
+    plan = oracle.plan(env)
+    assert plan.index.item() == plan.costs.argmin().item()
+    assert torch.equal(plan.action[0], candidates.actions[plan.index[0]])
+    # Replay two candidates by hand on a clone: the oracle's costs are those rollouts.
+    for k in (0, int(plan.index[0])):
+        clone = DressingEnv(cfg, batch_size=1)
+        clone.set_state(env.get_state(), list(env.participants))
+        step = td.clone()
+        for _ in range(5):
+            step[keys.ACTION] = candidates.actions[k : k + 1]
+            step = clone.step(step)["next"]
+        expected = cost(step[keys.FORCE_MAP], candidates.actions[k], 5)
+        torch.testing.assert_close(plan.costs[0, k], expected[0], rtol=1e-4, atol=1e-4)
