@@ -9,10 +9,10 @@ Storage: ``out_dir/chunk_00000/ ...`` — one memory-mapped TensorDict per chunk
 the format `hmpc.training.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
 written to a temporary folder and renamed when complete, so an interrupted job loses at most
 the chunks in flight; rerunning the same command skips finished chunks and, because chunk
-``i`` is seeded
-with ``seed + i``, produces the same dataset as an uninterrupted run. A trial that diverged
-(``sim_error``), drove the gripper into the arm, left the workspace or hit the collection force
-limit is marked invalid and counted by reason; it is never part of the clean data.
+``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. A trial
+that diverged (``sim_error``), drove the gripper into the arm, left the workspace or hit the
+collection force limit is marked invalid and counted by reason; it is never part of the clean
+data.
 
 Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
 ``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
@@ -41,6 +41,7 @@ from hmpc import keys
 from hmpc.candidates import CandidateSet
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 
 COLLECT_KEYS = {
     "out_dir",
@@ -58,7 +59,9 @@ COLLECT_KEYS = {
     "env",
     "progress",
 }
-EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, "gripper_collision", "out_of_reach")
+EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
+# Observation entries stored per step, next to the action.
+RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
 
 
 class RandomDecisionPolicy:
@@ -118,29 +121,13 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     candidates = CandidateSet.from_config(cfg["candidates"]).actions
     policy = RandomDecisionPolicy(candidates, cfg, n, generator)
     T = cfg["steps"]
-    rec = {
-        k: []
-        for k in (
-            keys.MEASUREMENT,
-            keys.FORCE_MAP,
-            keys.ACTION,
-            keys.PROGRESS,
-            keys.ARM_IN_SLEEVE,
-            keys.PART_FORCE,
-        )
-    }
+    rec: dict[str, list[torch.Tensor]] = {k: [] for k in (*RECORDED, keys.ACTION)}
     reason = torch.full((n,), -1)  # index into EXCLUSION_REASONS of what ended the trial early
     td = env.reset()
     t0 = time.perf_counter()
     for _ in range(T):
         action = policy()
-        for k in (
-            keys.MEASUREMENT,
-            keys.FORCE_MAP,
-            keys.PROGRESS,
-            keys.ARM_IN_SLEEVE,
-            keys.PART_FORCE,
-        ):
+        for k in RECORDED:
             rec[k].append(td[k].cpu())
         rec[keys.ACTION].append(action)
         td[keys.ACTION] = action.to(env.device)
@@ -166,21 +153,13 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         "steps": T,
         "wall_s": wall,
         "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
-        "env": _jsonable(dataclasses.asdict(env_cfg)),
+        "env": dataclasses.asdict(env_cfg),
         "participants": [dataclasses.asdict(p) for p in env.participants],
         **provenance(),
     }
     (tmp / "collection.json").write_text(json.dumps(meta, indent=1))
     os.replace(tmp, final)
     return meta
-
-
-def _jsonable(x: Any) -> Any:
-    if isinstance(x, dict):
-        return {k: _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    return x
 
 
 def provenance() -> dict[str, Any]:

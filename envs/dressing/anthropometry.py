@@ -43,9 +43,6 @@ ANTHROPOMETRY_RANGES: dict[str, tuple[float, float]] = {
     "upper_arm_length": (0.30, 0.34),
 }
 
-PART_NAMES = ("fist", "forearm", "upper_arm")
-TAXEL_PART = torch.tensor([0] * 9 + [1] * 16 + [2] * 12)
-
 
 @dataclass(frozen=True)
 class Anthropometry:

@@ -382,9 +382,7 @@ class DressingEnv(EnvBase):
                 keys.FORCE_MAP: torch.nan_to_num(fmap),
                 keys.UNTARED_WRENCH: torch.nan_to_num(untared),
                 keys.PART_FORCE: torch.nan_to_num(
-                    torch.stack(
-                        [fmap[:, :9].sum(-1), fmap[:, 9:25].sum(-1), fmap[:, 25:].sum(-1)], -1
-                    )
+                    torch.stack([fmap[:, part].sum(-1) for part in keys.TAXEL_GROUPS.values()], -1)
                 ),
                 keys.PROGRESS: col(progress),
                 keys.SEAM_POSITION: torch.nan_to_num(rim.mean(1)),
