@@ -139,7 +139,7 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     data = TensorDict({k: torch.stack(v, 1) for k, v in rec.items()}, batch_size=[n])
     data[keys.VALID] = reason < 0
     data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
-    data["anthropometry"] = torch.tensor(
+    data[keys.ANTHROPOMETRY] = torch.tensor(
         [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in env.participants],
         dtype=torch.float32,
     )

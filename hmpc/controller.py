@@ -90,7 +90,7 @@ class StopCause(IntEnum):
     INVALID = 3  # the measurement was not finite
 
 
-def _as_measurement(
+def as_measurement(
     measurement: torch.Tensor, batch_size: int, device: torch.device
 ) -> tuple[torch.Tensor, bool]:
     """(B, 13) float32 on ``device``, and whether the caller passed a single (13,) row."""
@@ -191,7 +191,7 @@ class SafetyMonitor:
         A non-finite measurement trips its env (``StopCause.INVALID``), then raises
         ``ValueError``: a broken sensor must not be mistaken for a quiet one.
         """
-        x, _ = _as_measurement(measurement, self.batch_size, self.device)
+        x, _ = as_measurement(measurement, self.batch_size, self.device)
         invalid = ~torch.isfinite(x).all(dim=-1)
         force = x[:, FORCE].norm(dim=-1) > self.max_force
         position = x[:, POS]
@@ -217,7 +217,31 @@ class SafetyMonitor:
         return torch.where(self._tripped.unsqueeze(-1), torch.zeros_like(action), action)
 
 
-class HapticMPCController:
+class SafetyGatedController:
+    """What every controller here shares: a step counter and a :class:`SafetyMonitor` that
+    checks each measurement before, and zeroes the action after, whatever decides it."""
+
+    def __init__(self, safety: SafetyMonitor) -> None:
+        self.safety = safety
+        self.reset()
+
+    @property
+    def stopped(self) -> torch.Tensor:
+        """(B,) bool: the safety monitor halted these envs (their action is zero)."""
+        return self.safety.tripped
+
+    @property
+    def t(self) -> int:
+        """Env steps taken since :meth:`reset`."""
+        return self._t
+
+    def reset(self, batch_size: int | None = None) -> None:
+        """Starts new trials: step 0, safety latch cleared."""
+        self.safety.reset(batch_size)
+        self._t = 0
+
+
+class HapticMPCController(SafetyGatedController):
     """Algorithm 1: estimate every step, replan every ``replan_every`` steps, safety last.
 
     Args:
@@ -246,9 +270,8 @@ class HapticMPCController:
         if isinstance(replan_every, bool) or not isinstance(replan_every, int) or replan_every < 1:
             raise ValueError(f"replan_every must be an int >= 1, got {replan_every!r}")
         self.planner = planner
-        self.safety = safety
         self.replan_every = replan_every
-        self.reset()
+        super().__init__(safety)
 
     @classmethod
     def from_recipe(
@@ -276,16 +299,6 @@ class HapticMPCController:
         return self.planner.env
 
     @property
-    def stopped(self) -> torch.Tensor:
-        """(B,) bool: the safety monitor halted these envs (their action is zero)."""
-        return self.safety.tripped
-
-    @property
-    def t(self) -> int:
-        """Env steps taken since :meth:`reset`."""
-        return self._t
-
-    @property
     def decisions(self) -> int:
         """Planner calls since :meth:`reset`."""
         return self._decisions
@@ -307,9 +320,8 @@ class HapticMPCController:
 
     def reset(self, batch_size: int | None = None) -> None:
         """Starts new trials: fresh recurrent state, step 0, safety latch cleared."""
-        self.safety.reset(batch_size)
+        super().reset(batch_size)
         self._state = self.env.model.initial_state(self.safety.batch_size)
-        self._t = 0
         self._decisions = 0
         self._action = torch.zeros(self.safety.batch_size, ACTION_DIM, device=self.env.device)
         self._force_map = None
@@ -318,7 +330,7 @@ class HapticMPCController:
     @torch.no_grad()
     def step(self, measurement: torch.Tensor) -> torch.Tensor:
         """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
-        x, single = _as_measurement(measurement, self.safety.batch_size, self.env.device)
+        x, single = as_measurement(measurement, self.safety.batch_size, self.env.device)
         self.safety.check(x)
         model = self.env.model
         self._force_map, self._state = model.estimate(x, self._state)
@@ -344,7 +356,7 @@ class HapticMPCController:
         self._decisions += 1
 
 
-class StraightLineController:
+class StraightLineController(SafetyGatedController):
     """Baseline: one constant action (default 0.1 m/s along +X), behind the same safety monitor.
 
     Example:
@@ -360,9 +372,8 @@ class StraightLineController:
         constant = torch.as_tensor(action, dtype=torch.float32, device=safety.device)
         if not action_spec(safety.device).is_in(constant):
             raise ValueError(f"action {list(action)} is outside the action bounds (vx >= 0 ...)")
-        self.safety = safety
         self.constant = constant
-        self.reset()
+        super().__init__(safety)
 
     @classmethod
     def from_recipe(
@@ -375,24 +386,9 @@ class StraightLineController:
             raise ValueError("MPC recipe is missing straight_line.action")
         return cls(SafetyMonitor.from_config(recipe["safety"], batch_size), action)
 
-    @property
-    def stopped(self) -> torch.Tensor:
-        """(B,) bool: the safety monitor halted these envs (their action is zero)."""
-        return self.safety.tripped
-
-    @property
-    def t(self) -> int:
-        """Env steps taken since :meth:`reset`."""
-        return self._t
-
-    def reset(self, batch_size: int | None = None) -> None:
-        """Starts new trials: step 0, safety latch cleared."""
-        self.safety.reset(batch_size)
-        self._t = 0
-
     def step(self, measurement: torch.Tensor) -> torch.Tensor:
         """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
-        x, single = _as_measurement(measurement, self.safety.batch_size, self.safety.device)
+        x, single = as_measurement(measurement, self.safety.batch_size, self.safety.device)
         self.safety.check(x)
         self._t += 1
         action = self.safety.apply(self.constant.expand(self.safety.batch_size, ACTION_DIM))

@@ -9,6 +9,12 @@
 ``f`` is the force map predicted at ``t + H`` (37 taxels), ``m`` a per-taxel weight (1 for every
 taxel reproduces the paper's squared L1 norm; zeros drop body parts without retraining), and the
 action is held over the horizon, so both sums are ``H`` times the per-step value.
+
+``d`` is fixed in the torso frame by default (the paper: +X, along the forearm). With
+``direction_frame="gripper"`` it turns with the gripper's measured yaw ``psi_t``,
+``d = R_z(psi_t) d_bar``: identical to the paper while the heading is 0 (fist and forearm), and
+once the controller has turned the opening at the elbow, "forward" points along the upper arm,
+which a fixed +X never rewards (the paper's real arm was not exactly perpendicular; ours is).
 """
 
 from __future__ import annotations
@@ -44,6 +50,23 @@ def taxel_weights(parts: Sequence[str] | Mapping[str, float]) -> torch.Tensor:
     return weights
 
 
+DIRECTION_FRAMES = ("torso", "gripper")
+
+
+def turned_by_yaw(direction: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
+    """``R_z(yaw) direction``: (3,) rotated about the vertical by every yaw (...) -> (..., 3).
+
+    Example:
+        >>> d = turned_by_yaw(torch.tensor([1.0, 0.0, 0.5]), torch.tensor([0.0, torch.pi / 2]))
+        >>> d.round(decimals=3).abs()
+        tensor([[1.0000, 0.0000, 0.5000],
+                [0.0000, 1.0000, 0.5000]])
+    """
+    cos, sin = torch.cos(yaw), torch.sin(yaw)
+    dx, dy, dz = direction.unbind(-1)
+    return torch.stack([dx * cos - dy * sin, dx * sin + dy * cos, dz.expand_as(cos)], -1)
+
+
 class HapticCost(nn.Module):
     """Cost J of equation (1) for a held action and the force map it leads to.
 
@@ -51,7 +74,9 @@ class HapticCost(nn.Module):
         w_force: ``w1``, weight of the squared (weighted) L1 norm of the force map.
         w_progress: ``w2``, reward per metre travelled along ``direction``.
         w_yaw: ``w3``, penalty per radian of yaw rotation.
-        direction: ``d``, the forward direction in the torso frame (+X, along the forearm).
+        direction: ``d_bar``, the forward direction (+X, along the forearm).
+        direction_frame: ``"torso"`` (``d = d_bar``, the paper) or ``"gripper"`` (``d_bar``
+            turned by the gripper's yaw at decision time; :meth:`forward` then needs ``yaw``).
         taxels: per-taxel weights (37,) or body-part names/weights (see :func:`taxel_weights`);
             ``None`` weights every taxel 1.
 
@@ -71,6 +96,7 @@ class HapticCost(nn.Module):
         w_progress: float = 20.0,
         w_yaw: float = 0.5,
         direction: Sequence[float] = (1.0, 0.0, 0.0),
+        direction_frame: str = "torso",
         taxels: torch.Tensor | Sequence[str] | Mapping[str, float] | None = None,
     ) -> None:
         super().__init__()
@@ -87,12 +113,17 @@ class HapticCost(nn.Module):
         direction_t = torch.as_tensor(direction, dtype=torch.float32)
         if direction_t.shape != (3,) or not torch.isfinite(direction_t).all():
             raise ValueError(f"direction must be 3 finite numbers, got {direction!r}")
+        if direction_frame not in DIRECTION_FRAMES:
+            raise ValueError(
+                f"unknown direction_frame {direction_frame!r}; expected one of {DIRECTION_FRAMES}"
+            )
         for name, value in (("w_force", w_force), ("w_progress", w_progress), ("w_yaw", w_yaw)):
             if not (value >= 0 and value < float("inf")):
                 raise ValueError(f"{name} must be finite and >= 0, got {value!r}")
         self.w_force = float(w_force)
         self.w_progress = float(w_progress)
         self.w_yaw = float(w_yaw)
+        self.direction_frame = direction_frame
         # Buffers so that .to(device) moves them with the planner that owns the cost.
         self.register_buffer("taxel_weights", weights)
         self.register_buffer("direction", direction_t)
@@ -100,14 +131,18 @@ class HapticCost(nn.Module):
     @classmethod
     def from_config(cls, config: Mapping) -> HapticCost:
         """Builds the cost from the ``cost`` section of ``recipes/mpc.yaml``."""
-        allowed = {"w_force", "w_progress", "w_yaw", "direction", "taxels"}
+        allowed = {"w_force", "w_progress", "w_yaw", "direction", "direction_frame", "taxels"}
         unknown = set(config) - allowed
         if unknown:
             raise ValueError(f"unknown cost settings {sorted(unknown)}; allowed: {sorted(allowed)}")
         return cls(**config)
 
     def forward(
-        self, force_map: torch.Tensor, action: torch.Tensor, horizon_steps: int
+        self,
+        force_map: torch.Tensor,
+        action: torch.Tensor,
+        horizon_steps: int,
+        yaw: torch.Tensor | None = None,
     ) -> torch.Tensor:
         """Cost of holding ``action`` for ``horizon_steps`` env steps.
 
@@ -115,6 +150,8 @@ class HapticCost(nn.Module):
             force_map: (..., 37) force map predicted at ``t + horizon_steps`` [N].
             action: (..., 4) held action, broadcastable against ``force_map``'s leading dims.
             horizon_steps: ``H >= 1``, in 10 ms env steps.
+            yaw: (...) the gripper's measured yaw ``psi_t`` [rad], broadcastable against the
+                leading dims; required with ``direction_frame="gripper"``, ignored otherwise.
 
         Returns:
             (...) cost, the broadcast of the leading dims.
@@ -133,10 +170,17 @@ class HapticCost(nn.Module):
             raise ValueError("action contains NaN or inf")
         # |f|: the learned estimator may predict slightly negative forces; equation (1) is a norm.
         weighted_force = force_map.abs() @ self.taxel_weights
-        progress = action[..., :3] @ self.direction
-        yaw = action[..., 3].abs()
+        direction = self.direction
+        if self.direction_frame == "gripper":
+            if yaw is None:
+                raise ValueError('direction_frame="gripper" needs the gripper yaw')
+            if not torch.isfinite(yaw).all():
+                raise ValueError("yaw contains NaN or inf")
+            direction = turned_by_yaw(self.direction, yaw)
+        progress = (action[..., :3] * direction).sum(-1)
+        yaw_step = action[..., 3].abs()
         return (
             self.w_force * weighted_force.square()
             - self.w_progress * horizon_steps * progress
-            + self.w_yaw * horizon_steps * yaw
+            + self.w_yaw * horizon_steps * yaw_step
         )

@@ -1,8 +1,9 @@
 """The main job (``make demo``): the learned controller on the default arm, both scenarios.
 
 For each scenario (``full_arm``, ``catch``) it runs a few trials per prediction horizon
-(0.01 / 0.05 / 0.2 s) with the shipped checkpoint, plus the straight-line baseline, all in one
-batched env per scenario; prints a success / peak-force table and writes path, force and
+(0.01 / 0.05 / 0.2 s) with the shipped checkpoint, plus the oracle (the same cost and candidates
+scored on the true simulator: the learned model's upper bound) and the straight-line baseline,
+all in one batched env per scenario; prints a success / peak-force table and writes path, force and
 force-map plots and ``results.json`` to ``out_dir``.
 """
 
@@ -30,12 +31,14 @@ from hmpc.controller import (  # noqa: E402
 )
 from hmpc.envs import DressingConfig, DressingEnv  # noqa: E402
 from hmpc.envs.dressing.env import GRIPPER_COLLISION  # noqa: E402
+from hmpc.oracle import OracleController  # noqa: E402
 
 DEMO_KEYS = {
     "mpc",
     "checkpoints",
     "scenarios",
     "horizons",
+    "oracle",
     "trials",
     "max_steps",
     "out_dir",
@@ -45,7 +48,10 @@ DEMO_KEYS = {
 }
 
 
-def _controllers(recipe: dict[str, Any], model, trials: int) -> list[tuple[str, Any]]:
+def _controllers(
+    recipe: dict[str, Any], model, trials: int, env: DressingEnv
+) -> list[tuple[str, Any]]:
+    """Rows of the table, each driving ``trials`` consecutive envs of ``env``."""
     mpc = load_recipe(recipe["mpc"])
     out = []
     for h in recipe["horizons"]:
@@ -57,19 +63,33 @@ def _controllers(recipe: dict[str, Any], model, trials: int) -> list[tuple[str, 
                 HapticMPCController.from_recipe(r, model=model, batch_size=trials),
             )
         )
+    if recipe["oracle"]:
+        rows = slice(len(out) * trials, (len(out) + 1) * trials)
+        out.append(
+            (
+                f"oracle {mpc['horizon_steps'] * keys.CONTROL_DT:.2f} s",
+                OracleController.from_recipe(
+                    mpc,
+                    env.config,
+                    lambda: (env.get_state()[rows], env.participants[rows]),
+                    batch_size=trials,
+                ),
+            )
+        )
     out.append(("straight line", StraightLineController.from_recipe(mpc, batch_size=trials)))
     return out
 
 
 def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]:
     trials = int(recipe["trials"])
-    controllers = _controllers(recipe, model, trials)
-    B = trials * len(controllers)
+    rows = len(recipe["horizons"]) + 1 + bool(recipe["oracle"])
     env = DressingEnv(
         DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})}),
-        batch_size=B,
+        batch_size=trials * rows,
         seed=int(recipe["seed"]),
     )
+    controllers = _controllers(recipe, model, trials, env)
+    B = trials * len(controllers)
     td = env.reset()
     done = torch.zeros(B, dtype=torch.bool)
     final = {
@@ -174,8 +194,9 @@ def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
     paths = [out_dir / f"{res['scenario']}_paths_force.png"]
     fig.savefig(paths[0], dpi=110)
     plt.close(fig)
-    # Force map over time of the first trial of the longest horizon.
-    k = (len(names) - 2) * trials
+    # Force map over time of the first trial of the learned MPC with the longest horizon.
+    longest = [i for i, n in enumerate(names) if n.startswith("MPC")][-1]
+    k = longest * trials
     fig, ax = plt.subplots(figsize=(10, 3.5))
     im = ax.imshow(
         res["force_map"][:, k].T,
@@ -188,7 +209,7 @@ def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
         ax.axhline(edge, color="white", lw=0.6)
     ax.set_yticks([4, 16.5, 30.5], ["fist", "forearm", "upper arm"])
     ax.set_xlabel("time [s]")
-    ax.set_title(f"{res['scenario']}: force map, {names[len(names) - 2]}, trial 0")
+    ax.set_title(f"{res['scenario']}: force map, {names[longest]}, trial 0")
     fig.colorbar(im, ax=ax, label="N")
     fig.tight_layout()
     paths.append(out_dir / f"{res['scenario']}_force_map.png")

@@ -64,3 +64,4 @@ CANDIDATE_COST = "candidate_cost"  # (N,) float32: cost J of every candidate at 
 # --- training datasets (hmpc.training): per-trial entries next to the (N, T, ...) sequences ---
 VALID = "valid"  # (N,) bool: the trial is usable as training data
 PARTICIPANT = "participant"  # (N,) int64: body/participant id, for splits by participant
+ANTHROPOMETRY = "anthropometry"  # (N, 8) float32: the arm's lengths, ANTHROPOMETRY_RANGES order

@@ -29,6 +29,7 @@ from hmpc.keys import (
     MEASUREMENT,
     MODEL_STATE,
     STEPS_PER_DECISION,
+    YAW,
 )
 
 
@@ -166,7 +167,8 @@ class HapticModelEnv(ModelBasedEnvBase):
             state = state.reshape(-1)
             actions = actions.reshape(-1, *actions.shape[-2:])
         forecast = self.model.forecast(measurement, state, actions, self.horizon_steps)
-        cost = self.cost(forecast.force_map, actions, self.horizon_steps)
+        yaw = measurement[..., YAW]  # (B, 1): the gripper's heading psi_t, for d in J
+        cost = self.cost(forecast.force_map, actions, self.horizon_steps, yaw)
         return cost.reshape(*batch, actions.shape[-2]), forecast
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:

@@ -5,19 +5,28 @@ simulator itself: each env's exact state is cloned once per candidate into a sha
 `DressingEnv`, every candidate is rolled out for the horizon without velocity noise, and J is
 computed from the true force map at ``t + H``. It is the upper bound for the learned model and
 the check of whether the cost and the candidate set can dress the arm at all.
+:class:`OracleController` runs it with Algorithm 1's timing behind the same safety monitor.
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable, Mapping
+from pathlib import Path
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
 
 from hmpc import keys
 from hmpc.candidates import CandidateSet
+from hmpc.controller import SafetyGatedController, SafetyMonitor, as_measurement, load_recipe
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.anthropometry import Anthropometry
+
+# What an oracle controller reads before each decision: its envs' simulator state (batch (B,),
+# ``DressingEnv.get_state``) and their participants.
+StateSource = Callable[[], tuple[TensorDictBase, list[Anthropometry]]]
 
 
 @dataclasses.dataclass
@@ -53,21 +62,105 @@ class OraclePlanner:
             raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
         self.candidates, self.cost, self.horizon = candidates.actions, cost, horizon_steps
         self.k = len(self.candidates)
+        self.batch_size = batch_size
         quiet = dataclasses.replace(config, velocity_noise=0.0)
         self.shadow = DressingEnv(quiet, batch_size=batch_size * self.k)
 
     def plan(self, env: DressingEnv) -> OraclePlan:
         """The minimum-J candidate for every env of ``env``, from its current state."""
-        B, K = env.batch_size[0], self.k
-        state = env.get_state()
+        return self.plan_from_state(env.get_state(), list(env.participants))
+
+    def plan_from_state(
+        self, state: TensorDictBase, participants: list[Anthropometry]
+    ) -> OraclePlan:
+        """The same from a ``DressingEnv.get_state`` of batch ``(B,)`` and its participants."""
+        B, K = state.batch_size[0], self.k
+        if B != self.batch_size or len(participants) != B:
+            raise ValueError(
+                f"the oracle plans for {self.batch_size} envs, got a state of batch {B} "
+                f"and {len(participants)} participants"
+            )
         clones = state.apply(lambda t: t.repeat_interleave(K, dim=0), batch_size=[B * K])
-        self.shadow.set_state(clones, [p for p in env.participants for _ in range(K)])
-        actions = self.candidates.to(env.device).repeat(B, 1)  # (B*K, 4), candidate-minor
-        td = TensorDict({keys.ACTION: actions}, batch_size=[B * K], device=env.device)
+        self.shadow.set_state(clones, [p for p in participants for _ in range(K)])
+        device = self.shadow.device
+        actions = self.candidates.to(device).repeat(B, 1)  # (B*K, 4), candidate-minor
+        td = TensorDict({keys.ACTION: actions}, batch_size=[B * K], device=device)
         for _ in range(self.horizon):
             td = self.shadow.step(td)["next"]
             td[keys.ACTION] = actions
         force_map = td[keys.FORCE_MAP].reshape(B, K, keys.N_TAXELS)
-        costs = self.cost(force_map, actions.reshape(B, K, keys.ACTION_DIM), self.horizon)
+        yaw = state["observation", keys.MEASUREMENT][:, keys.YAW]  # (B, 1): psi_t, as measured
+        costs = self.cost(force_map, actions.reshape(B, K, keys.ACTION_DIM), self.horizon, yaw)
         index = costs.argmin(-1)
-        return OraclePlan(self.candidates.to(env.device)[index], index, costs)
+        return OraclePlan(self.candidates.to(device)[index], index, costs)
+
+
+class OracleController(SafetyGatedController):
+    """Algorithm 1's timing with the oracle: every ``replan_every`` steps, plan from the true
+    state of the envs it drives (read through ``source``) and hold the action; the safety
+    monitor has the last word, as for the learned controller.
+
+    Example:
+        >>> env = DressingEnv(DressingConfig(scenario="full_arm"), batch_size=1)
+        >>> td = env.reset()
+        >>> source = lambda: (env.get_state(), list(env.participants))
+        >>> oracle = OracleController.from_recipe("recipes/mpc.yaml", env.config, source,
+        ...                                       horizon_steps=1)
+        >>> oracle.step(td["measurement"]).shape
+        torch.Size([1, 4])
+    """
+
+    def __init__(
+        self,
+        planner: OraclePlanner,
+        safety: SafetyMonitor,
+        source: StateSource,
+        replan_every: int = keys.STEPS_PER_DECISION,
+    ) -> None:
+        if safety.batch_size != planner.batch_size:
+            raise ValueError(
+                f"safety monitor has {safety.batch_size} envs, the planner {planner.batch_size}"
+            )
+        self.planner, self.source, self.replan_every = planner, source, replan_every
+        super().__init__(safety)
+
+    @classmethod
+    def from_recipe(
+        cls,
+        recipe: Mapping | str | Path,
+        config: DressingConfig,
+        source: StateSource,
+        batch_size: int = 1,
+        horizon_steps: int | None = None,
+    ) -> OracleController:
+        """Cost, candidates, horizon (unless given), timing and safety from ``recipes/mpc.yaml``."""
+        recipe = load_recipe(recipe)
+        planner = OraclePlanner(
+            config,
+            batch_size,
+            CandidateSet.from_config(recipe["candidates"]),
+            HapticCost.from_config(recipe["cost"]),
+            horizon_steps or recipe["horizon_steps"],
+        )
+        safety = SafetyMonitor.from_config(recipe["safety"], batch_size)
+        return cls(planner, safety, source, recipe["replan_every"])
+
+    @property
+    def last_plan(self) -> OraclePlan | None:
+        return self._plan
+
+    def reset(self, batch_size: int | None = None) -> None:
+        super().reset(batch_size)
+        self._action = torch.zeros(self.safety.batch_size, keys.ACTION_DIM)
+        self._plan = None
+
+    def step(self, measurement: torch.Tensor) -> torch.Tensor:
+        """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
+        x, single = as_measurement(measurement, self.safety.batch_size, self.safety.device)
+        self.safety.check(x)
+        if self._t % self.replan_every == 0:
+            self._plan = self.planner.plan_from_state(*self.source())
+            self._action = self._plan.action.to(self.safety.device)
+        self._t += 1
+        action = self.safety.apply(self._action)
+        return action[0] if single else action

@@ -9,6 +9,7 @@ A dataset is a ``TensorDict`` with batch size ``(N,)``, one entry per trial::
     action       (N, T, 4)  float32   hmpc.keys.ACTION
     valid        (N,) bool            hmpc.keys.VALID: trials with False are never used
     participant  (N,) int64           hmpc.keys.PARTICIPANT, optional (splits by participant)
+    anthropometry (N, D) float32      optional (splits by body type, ``anthropometry_groups``)
 
 T is a multiple of 20 and the same for every trial. ``action[:, t]`` is applied after
 ``measurement[:, t]`` is observed (TorchRL convention: ``measurement[:, t + 1]`` is its result)
@@ -59,6 +60,7 @@ from tqdm.auto import tqdm
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
+    ANTHROPOMETRY,
     FORCE_MAP,
     IS_INIT,
     MEAS_DIM,
@@ -119,7 +121,13 @@ def default_config(kind: str) -> dict:
             # force map [N] for F, measurement change for G
             "target_std_floor": 5.0e-2 if kind == "estimator" else 1.0e-3,
         },
-        "split": {"val_fraction": 0.1, "test_fraction": 0.1, "by_participant": False, "seed": 0},
+        "split": {
+            "val_fraction": 0.1,
+            "test_fraction": 0.1,
+            "by_participant": False,
+            "anthropometry_groups": 0,
+            "seed": 0,
+        },
         "optim": {"lr": 1.0e-3, "weight_decay": 0.0, "batch_size": 32, "grad_clip": 1.0},
         "train": {"max_epochs": 200, "patience": 15, "min_delta": 0.0, "resume": True},
         "log": {"logger": "wandb", "exp_name": kind, "progress": True},
@@ -167,6 +175,7 @@ def _check_values(c: dict) -> None:
         "model.target_std_floor": c["model"]["target_std_floor"] > 0,
         "split.val_fraction": 0 < c["split"]["val_fraction"] < 1,
         "split.test_fraction": 0 <= c["split"]["test_fraction"] < 1,
+        "split.anthropometry_groups": c["split"]["anthropometry_groups"] >= 0,
         "optim.lr": c["optim"]["lr"] > 0,
         "optim.weight_decay": c["optim"]["weight_decay"] >= 0,
         "optim.batch_size": c["optim"]["batch_size"] >= 1,
@@ -180,6 +189,8 @@ def _check_values(c: dict) -> None:
         if not ok:
             section, key = name.split(".")
             raise ValueError(f"config key {name!r} has an invalid value {c[section][key]!r}")
+    if c["split"]["by_participant"] and c["split"]["anthropometry_groups"]:
+        raise ValueError("split.by_participant and split.anthropometry_groups exclude each other")
     if c["split"]["val_fraction"] + c["split"]["test_fraction"] >= 1:
         raise ValueError("split.val_fraction + split.test_fraction must be < 1")
 
@@ -244,12 +255,15 @@ def load_dataset(path: str | Path) -> TensorDict:
         trials[VALID] = td[VALID].reshape(n).clone()
         if PARTICIPANT in td.keys():
             trials[PARTICIPANT] = td[PARTICIPANT].reshape(n).clone()
+        if ANTHROPOMETRY in td.keys():
+            trials[ANTHROPOMETRY] = td[ANTHROPOMETRY].clone()
         parts.append(TensorDict(trials, batch_size=[n]))
     lengths = {p[MEASUREMENT].shape[1] for p in parts}
     if len(lengths) != 1:
         raise ValueError(f"chunks in {path} have different trial lengths {sorted(lengths)}")
-    if len({PARTICIPANT in p.keys() for p in parts}) != 1:
-        raise ValueError(f"only some chunks in {path} have a {PARTICIPANT!r} entry")
+    for key in (PARTICIPANT, ANTHROPOMETRY):
+        if len({key in p.keys() for p in parts}) != 1:
+            raise ValueError(f"only some chunks in {path} have a {key!r} entry")
     dataset = torch.cat(parts, dim=0)
     check_dataset(dataset)
     return dataset
@@ -302,30 +316,73 @@ def split_trials(
     test_fraction: float,
     seed: int,
     by_participant: bool,
+    anthropometry_groups: int = 0,
 ) -> dict[str, torch.Tensor]:
     """Deterministic train/val/test split of the valid trials (sorted dataset indices).
 
-    With ``by_participant`` every participant's trials land in one split only.
+    The units a split draws are trials by default. With ``by_participant`` they are the
+    ``participant`` ids, so that every participant's trials land in one split only. With
+    ``anthropometry_groups = k > 0`` they are k body types: the trials' anthropometry vectors
+    clustered by k-means, so that held-out arms differ from every training arm (our collection
+    draws a new arm per trial, which makes a plain participant split equal to the trial split).
     """
     valid = dataset[VALID].nonzero().squeeze(1)
     generator = torch.Generator().manual_seed(seed)
     if by_participant:
         if PARTICIPANT not in dataset.keys():
             raise ValueError(f"split.by_participant needs a {PARTICIPANT!r} entry in the dataset")
-        owner = dataset[PARTICIPANT][valid]
-        units = owner.unique()
+        owner = dataset[PARTICIPANT][valid].reshape(-1)
+        what = "participants"
+    elif anthropometry_groups:
+        if ANTHROPOMETRY not in dataset.keys():
+            raise ValueError(
+                f"split.anthropometry_groups needs an {ANTHROPOMETRY!r} entry in the dataset"
+            )
+        owner = body_types(dataset[ANTHROPOMETRY][valid], anthropometry_groups, seed)
+        what = "anthropometry groups"
     else:
         owner = torch.arange(len(valid))
-        units = owner
+        what = "valid trials"
+    units = owner.unique()
     order = units[torch.randperm(len(units), generator=generator)]
     n_test = _split_size(test_fraction, len(units))
     n_val = _split_size(val_fraction, len(units))
     if n_test + n_val >= len(units):
-        what = "participants" if by_participant else "valid trials"
         raise ValueError(f"{len(units)} {what} are too few for a train/val/test split")
     groups = {"test": order[:n_test], "val": order[n_test : n_test + n_val]}
     groups["train"] = order[n_test + n_val :]
     return {name: valid[torch.isin(owner, g)].sort().values for name, g in groups.items()}
+
+
+def body_types(
+    anthropometry: torch.Tensor, k: int, seed: int, iterations: int = 50
+) -> torch.Tensor:
+    """k-means cluster (N,) of each trial's anthropometry (N, D), features standardised.
+
+    Deterministic for a seed (k-means++ initialisation from a seeded generator).
+
+    Example:
+        >>> arms = torch.cat([torch.zeros(5, 2), torch.ones(5, 2)]) + 0.01 * torch.randn(10, 2)
+        >>> labels = body_types(arms, 2, seed=0)
+        >>> len(labels[:5].unique()), len(labels[5:].unique()), bool(labels[0] != labels[5])
+        (1, 1, True)
+    """
+    x = anthropometry.to(torch.float64)
+    if x.ndim != 2 or len(x) < k:
+        raise ValueError(f"need (N >= {k}, D) anthropometry vectors, got {tuple(x.shape)}")
+    x = (x - x.mean(0)) / x.std(0).clamp_min(1e-12)
+    generator = torch.Generator().manual_seed(seed)
+    centres = x[torch.randint(len(x), (1,), generator=generator)]
+    while len(centres) < k:
+        d2 = torch.cdist(x, centres).amin(1).square()
+        pick = torch.multinomial(d2 / d2.sum(), 1, generator=generator)
+        centres = torch.cat([centres, x[pick]])
+    for _ in range(iterations):
+        labels = torch.cdist(x, centres).argmin(1)
+        for j in range(k):
+            if (labels == j).any():
+                centres[j] = x[labels == j].mean(0)
+    return torch.cdist(x, centres).argmin(1)
 
 
 def _split_size(fraction: float, n: int) -> int:

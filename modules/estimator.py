@@ -134,6 +134,25 @@ class ForceMapEstimator(TensorDictSequential):
             num_layers=config["num_layers"],
         )
 
+    def run(
+        self, measurements: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The same computation on plain tensors, for the planner's inner loop.
+
+        The tensordict path costs ~10x the LSTM itself at the planner's small batches; this
+        one calls the same submodules directly (a test checks both give the same numbers).
+
+        Args:
+            measurements: (N, T, 13) raw measurements.
+            h, c: (layers, N, hidden) recurrent state before the first measurement (nn.LSTM's
+                layout, not the tensordict's).
+
+        Returns:
+            The force map (N, T, 37) and the state (h, c) after the last measurement.
+        """
+        features, (h, c) = self.module[1].lstm(self.measurement_normalizer(measurements), (h, c))
+        return self.module[3].module(self.module[2].module(features)), h, c
+
     def initial_state(self, batch_size: int, device: torch.device | None = None) -> TensorDict:
         """Zero recurrent state ``{ESTIMATOR_H, ESTIMATOR_C}``, each ``(B, layers, hidden)``."""
         shape = (batch_size, self.num_layers, self.hidden_size)

@@ -26,18 +26,13 @@ from typing import NamedTuple
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torch import nn
-from torchrl.modules import set_recurrent_mode
 
 from hmpc.keys import (
-    ACTION,
     ACTION_DIM,
     ESTIMATOR_C,
     ESTIMATOR_H,
-    FORCE_MAP,
     IS_INIT,
     MEAS_DIM,
-    MEASUREMENT,
-    PREDICTED_MEASUREMENTS,
     PREDICTOR_C,
     PREDICTOR_H,
 )
@@ -106,20 +101,14 @@ class HapticModel(nn.Module):
         measurement = self._check_tensor("measurement", measurement, (None, MEAS_DIM))
         batch = measurement.shape[0]
         state = self._begin(state, batch)
-        out = self.estimator(
-            TensorDict(
-                {
-                    MEASUREMENT: measurement,
-                    ESTIMATOR_H: state[ESTIMATOR_H],
-                    ESTIMATOR_C: state[ESTIMATOR_C],
-                    IS_INIT: state[IS_INIT],
-                },
-                batch_size=[batch],
-            )
+        force_map, h, c = self.estimator.run(
+            measurement.unsqueeze(1),
+            state[ESTIMATOR_H].transpose(0, 1).contiguous(),
+            state[ESTIMATOR_C].transpose(0, 1).contiguous(),
         )
-        state.set(ESTIMATOR_H, out["next", ESTIMATOR_H])
-        state.set(ESTIMATOR_C, out["next", ESTIMATOR_C])
-        return out[FORCE_MAP], state
+        state.set(ESTIMATOR_H, h.transpose(0, 1))
+        state.set(ESTIMATOR_C, c.transpose(0, 1))
+        return force_map[:, 0], state
 
     def forecast(
         self,
@@ -146,34 +135,19 @@ class HapticModel(nn.Module):
         state = self._begin(state, batch)
         k = actions.shape[1]
         n = batch * k
-
-        def per_candidate(x: torch.Tensor) -> torch.Tensor:  # (B, ...) -> (B * K, ...)
-            return x.unsqueeze(1).expand(batch, k, *x.shape[1:]).reshape(n, *x.shape[1:])
-
-        step = TensorDict(
-            {
-                MEASUREMENT: per_candidate(measurement),
-                ACTION: actions.reshape(n, ACTION_DIM),
-                PREDICTOR_H: per_candidate(state[PREDICTOR_H]),
-                PREDICTOR_C: per_candidate(state[PREDICTOR_C]),
-                IS_INIT: torch.zeros(n, 1, dtype=torch.bool, device=self.device),
-            },
-            batch_size=[n],
-        )
-        segments = []
-        first_state = None
+        x = measurement.unsqueeze(1).expand(batch, k, MEAS_DIM).reshape(n, MEAS_DIM)
+        a = actions.reshape(n, ACTION_DIM)
+        h, c = _per_candidate(state[PREDICTOR_H], k), _per_candidate(state[PREDICTOR_C], k)
+        segments, first_state = [], None
         for _ in range(math.ceil(horizon / self.predictor.horizon)):
-            out = self.predictor(step)
-            segment = out[PREDICTED_MEASUREMENTS]
+            segment, h, c = self.predictor.run(x, a, h, c)
             segments.append(segment)
-            advanced = TensorDict(
-                {PREDICTOR_H: out["next", PREDICTOR_H], PREDICTOR_C: out["next", PREDICTOR_C]},
-                batch_size=[n],
-            )
             if first_state is None:
-                first_state = advanced
-            step = step.select(ACTION, IS_INIT).update(advanced)
-            step.set(MEASUREMENT, segment[:, -1])
+                first_state = TensorDict(
+                    {PREDICTOR_H: h.transpose(0, 1), PREDICTOR_C: c.transpose(0, 1)},
+                    batch_size=[n],
+                )
+            x = segment[:, -1]
         measurements = torch.cat(segments, dim=1)[:, :horizon].reshape(batch, k, horizon, MEAS_DIM)
         return Forecast(
             force_map=self._estimate_ahead(measurements, state),
@@ -194,27 +168,12 @@ class HapticModel(nn.Module):
 
     def _estimate_ahead(self, measurements: torch.Tensor, state: TensorDict) -> torch.Tensor:
         batch, k, horizon = measurements.shape[:3]
-        n = batch * k
-
-        def per_candidate_step(x: torch.Tensor) -> torch.Tensor:  # (B, L, D) -> (B*K, H, L, D)
-            # Only the first step's hidden state is read in recurrent mode: expand, don't copy.
-            x = x.unsqueeze(1).expand(batch, k, *x.shape[1:]).reshape(n, 1, *x.shape[1:])
-            return x.expand(n, horizon, *x.shape[2:])
-
-        seq = TensorDict(
-            {
-                MEASUREMENT: measurements.reshape(n, horizon, MEAS_DIM),
-                ESTIMATOR_H: per_candidate_step(state[ESTIMATOR_H]),
-                ESTIMATOR_C: per_candidate_step(state[ESTIMATOR_C]),
-                IS_INIT: torch.zeros(n, 1, 1, dtype=torch.bool, device=self.device).expand(
-                    n, horizon, 1
-                ),
-            },
-            batch_size=[n, horizon],
+        force_map, _, _ = self.estimator.run(
+            measurements.reshape(batch * k, horizon, MEAS_DIM),
+            _per_candidate(state[ESTIMATOR_H], k),
+            _per_candidate(state[ESTIMATOR_C], k),
         )
-        with set_recurrent_mode(True):
-            out = self.estimator(seq)
-        return out[FORCE_MAP][:, -1].reshape(batch, k, -1)
+        return force_map[:, -1].reshape(batch, k, -1)
 
     def commit(self, state: TensorDictBase, forecast: Forecast, index: torch.Tensor) -> TensorDict:
         """Keep candidate ``index[b]``'s predictor state for every row b (once per decision)."""
@@ -287,6 +246,13 @@ class HapticModel(nn.Module):
                 out.set(key, torch.where(reset, torch.zeros_like(out[key]), out[key]))
             out.set(IS_INIT, torch.zeros_like(is_init))
         return out
+
+
+def _per_candidate(x: torch.Tensor, k: int) -> torch.Tensor:
+    """(B, layers, hidden) tensordict layout -> (layers, B * K, hidden), nn.LSTM's layout."""
+    layers_first = x.transpose(0, 1)
+    layers, batch, hidden = layers_first.shape
+    return layers_first.unsqueeze(2).expand(layers, batch, k, hidden).reshape(layers, -1, hidden)
 
 
 def _check_horizon(horizon_steps: int) -> int:

@@ -174,6 +174,27 @@ class MeasurementPredictor(TensorDictSequential):
             horizon=config["horizon"],
         )
 
+    def run(
+        self, measurement: torch.Tensor, action: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """One decision step on plain tensors, for the planner's inner loop.
+
+        The same submodules as the tensordict path (a test checks both give the same numbers)
+        without its per-call overhead, which dominates at the planner's small batches.
+
+        Args:
+            measurement: (N, 13) raw measurement x_t.
+            action: (N, 4) action held for the next ``horizon`` steps.
+            h, c: (layers, N, hidden) recurrent state (nn.LSTM's layout).
+
+        Returns:
+            Predicted measurements (N, horizon, 13) and the advanced state (h, c).
+        """
+        x = self.module[0].module(measurement, action).unsqueeze(1)
+        features, (h, c) = self.module[1].lstm(x, (h, c))
+        delta = self.module[2].module(features[:, 0])
+        return self.module[3].module(measurement, delta), h, c
+
     def initial_state(self, batch_size: int, device: torch.device | None = None) -> TensorDict:
         """Zero recurrent state ``{PREDICTOR_H, PREDICTOR_C}``, each ``(B, layers, hidden)``."""
         shape = (batch_size, self.num_layers, self.hidden_size)

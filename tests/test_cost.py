@@ -45,6 +45,32 @@ def test_only_the_direction_component_of_velocity_is_rewarded():
     assert along_y == pytest.approx(-20.0 * 20 * 0.1)
 
 
+def test_gripper_frame_direction_turns_with_the_measured_yaw():
+    cost = HapticCost(direction_frame="gripper")
+    zero_force = torch.zeros(3, N_TAXELS)
+    forward = torch.tensor([0.1, 0.0, 0.0, 0.0])
+    along_upper_arm = torch.tensor([0.0, 0.1, 0.0, 0.0])
+    yaw = torch.tensor([0.0, torch.pi / 4, torch.pi / 2])
+    # Heading 0 is the paper's torso-frame cost; a quarter turn rewards +Y instead of +X.
+    torch.testing.assert_close(cost(zero_force[:1], forward, 20, yaw[:1]), torch.tensor([-40.0]))
+    torch.testing.assert_close(
+        cost(zero_force, along_upper_arm, 20, yaw),
+        torch.tensor([0.0, -40.0 * 2**-0.5, -40.0]),
+        atol=1e-4,
+        rtol=0,
+    )
+    # Per-env yaw broadcasts over a (B, K) candidate axis.
+    actions = torch.stack([forward, along_upper_arm])  # (K=2, 4)
+    costs = cost(torch.zeros(2, 2, N_TAXELS), actions, 20, torch.tensor([[0.0], [torch.pi / 2]]))
+    assert costs.argmin(-1).tolist() == [0, 1]
+    with pytest.raises(ValueError, match="needs the gripper yaw"):
+        cost(zero_force, forward, 20)
+    with pytest.raises(ValueError, match="yaw contains NaN"):
+        cost(zero_force, forward, 20, torch.full((3,), float("nan")))
+    with pytest.raises(ValueError, match="unknown direction_frame 'world'"):
+        HapticCost(direction_frame="world")
+
+
 def test_taxel_mask_selects_body_parts():
     force_map = torch.zeros(2, N_TAXELS)
     force_map[0, TAXELS_FIST] = 1.0  # 9 N on the fist

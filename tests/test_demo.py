@@ -25,6 +25,7 @@ def test_demo_runs_on_the_shipped_checkpoint(tmp_path, monkeypatch):
         "MPC 0.01 s",
         "MPC 0.05 s",
         "MPC 0.20 s",
+        "oracle 0.20 s",
         "straight line",
     ]
     assert all(0.0 <= r["peak_force_N"] < 20.0 for r in rows)

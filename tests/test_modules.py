@@ -166,6 +166,26 @@ def test_estimator_is_init_resets_hidden_state():
     torch.testing.assert_close(reset[FORCE_MAP], fresh[FORCE_MAP])
 
 
+def test_estimator_tensor_path_equals_tensordict_path():
+    estimator = _estimator()
+    x, h, c = torch.randn(3, 9, MEAS_DIM) * 2, torch.randn(3, 3, 50), torch.randn(3, 3, 50)
+    td = TensorDict(
+        {
+            MEASUREMENT: x,
+            IS_INIT: torch.zeros(3, 9, 1, dtype=torch.bool),
+            ESTIMATOR_H: h.unsqueeze(1).expand(3, 9, 3, 50),
+            ESTIMATOR_C: c.unsqueeze(1).expand(3, 9, 3, 50),
+        },
+        batch_size=[3, 9],
+    )
+    with torch.no_grad(), set_recurrent_mode(True):
+        expected = estimator(td)[FORCE_MAP]
+    with torch.no_grad():
+        force_map, h1, _ = estimator.run(x, h.transpose(0, 1).contiguous(), c.transpose(0, 1))
+    torch.testing.assert_close(force_map, expected, atol=1e-6, rtol=1e-6)
+    assert h1.shape == (3, 3, 50)  # (layers, N, hidden)
+
+
 # --- Predictor G -------------------------------------------------------------------------
 def test_predictor_shapes_and_step_equals_sequence():
     predictor = _predictor()
@@ -183,6 +203,30 @@ def test_predictor_shapes_and_step_equals_sequence():
             out = predictor(td)
             torch.testing.assert_close(out[PREDICTED_MEASUREMENTS], seq[:, j], atol=1e-5, rtol=1e-5)
             state = out["next"].select(PREDICTOR_H, PREDICTOR_C)
+
+
+def test_predictor_tensor_path_equals_tensordict_path():
+    predictor = _predictor()
+    x, a = torch.randn(4, MEAS_DIM), torch.randn(4, ACTION_DIM) * 0.1
+    h, c = torch.randn(4, 3, 50), torch.randn(4, 3, 50)
+    td = TensorDict(
+        {
+            MEASUREMENT: x,
+            ACTION: a,
+            IS_INIT: torch.zeros(4, 1, dtype=torch.bool),
+            PREDICTOR_H: h,
+            PREDICTOR_C: c,
+        },
+        batch_size=[4],
+    )
+    with torch.no_grad():
+        out = predictor(td)
+        predicted, h1, c1 = predictor.run(
+            x, a, h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous()
+        )
+    torch.testing.assert_close(predicted, out[PREDICTED_MEASUREMENTS], atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(h1.transpose(0, 1), out["next", PREDICTOR_H])
+    torch.testing.assert_close(c1.transpose(0, 1), out["next", PREDICTOR_C])
 
 
 def test_untrained_predictor_forecasts_mean_change():

@@ -11,7 +11,8 @@ from hmpc import keys
 from hmpc.candidates import CandidateSet
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
-from hmpc.oracle import OraclePlanner
+from hmpc.envs.dressing.env import GRIPPER_COLLISION
+from hmpc.oracle import OracleController, OraclePlanner
 
 RECIPE = yaml.safe_load((Path(__file__).parents[1] / "recipes" / "mpc.yaml").read_text())
 
@@ -39,3 +40,28 @@ def test_oracle_costs_are_true_rollouts_and_it_picks_the_minimum():
             step = clone.step(step)["next"]
         expected = cost(step[keys.FORCE_MAP], candidates.actions[k], 5)
         torch.testing.assert_close(plan.costs[0, k], expected[0], rtol=1e-4, atol=1e-4)
+
+
+def test_oracle_controller_dresses_the_full_arm_past_the_elbow():
+    """The cost and the 28 candidates can dress the default arm: scored on the true simulator
+    (the learned model's upper bound), the seam passes the elbow with no safety stop."""
+    cfg = DressingConfig(scenario="full_arm")
+    env = DressingEnv(cfg, batch_size=1, seed=0)
+    td = env.reset()
+    oracle = OracleController.from_recipe(
+        RECIPE, cfg, lambda: (env.get_state(), list(env.participants))
+    )
+    path = []
+    for _ in range(1500):  # 15 s
+        td[keys.ACTION] = oracle.step(td[keys.MEASUREMENT])
+        td = env.step(td)["next"]
+        path.append(td[keys.MEASUREMENT][0, keys.POS])
+        if td["done"].any():
+            break
+    assert not td[keys.SAFETY_STOP].any() and not oracle.stopped.any()
+    assert not td[keys.SIM_ERROR].any() and not td[GRIPPER_COLLISION].any()
+    assert td[keys.SUCCESS].all(), "the seam did not pass the elbow"
+    path = torch.stack(path)
+    # It turned at the elbow: the gripper moved along the upper arm (+Y) after reaching it.
+    elbow_x = env.participants[0].joints()["elbow"][0]
+    assert path[:, 0].max() > elbow_x and path[-1, 1] - path[0, 1] > 0.1
