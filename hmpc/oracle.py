@@ -3,8 +3,9 @@
 It has the learned planner's job (pick one of the 28 candidates by J) but replaces F o G by the
 simulator itself: each env's exact state is cloned once per candidate into a shadow
 `DressingEnv`, every candidate is rolled out for the horizon without velocity noise, and J is
-computed from the true force map at ``t + H``. It is the upper bound for the learned model and
-the check of whether the cost and the candidate set can dress the arm at all.
+computed from the true force map at ``t + H``; candidates whose rollout ends the trial (10 N
+stop, gripper-arm collision, divergence, reach) rank last. It is the upper bound for the
+learned model and the check of whether the cost and the candidate set can dress the arm at all.
 :class:`OracleController` runs it with Algorithm 1's timing behind the same safety monitor.
 """
 
@@ -23,6 +24,11 @@ from hmpc.controller import SafetyGatedController, SafetyMonitor, as_measurement
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+
+# Rollout outcomes that end a trial as a failure; a candidate that hits one is chosen only when
+# every candidate does (the minimum-J candidate otherwise).
+FAILURES = (keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
 
 # What an oracle controller reads before each decision: its envs' simulator state (batch (B,),
 # ``DressingEnv.get_state``) and their participants.
@@ -33,7 +39,8 @@ StateSource = Callable[[], tuple[TensorDictBase, list[Anthropometry]]]
 class OraclePlan:
     action: torch.Tensor  # (B, 4)
     index: torch.Tensor  # (B,) chosen candidate
-    costs: torch.Tensor  # (B, K)
+    costs: torch.Tensor  # (B, K) J of every candidate
+    failed: torch.Tensor  # (B, K) its rollout hit a failure flag (FAILURES)
 
 
 class OraclePlanner:
@@ -85,14 +92,19 @@ class OraclePlanner:
         device = self.shadow.device
         actions = self.candidates.to(device).repeat(B, 1)  # (B*K, 4), candidate-minor
         td = TensorDict({keys.ACTION: actions}, batch_size=[B * K], device=device)
+        failed = torch.zeros(B * K, dtype=torch.bool, device=device)
         for _ in range(self.horizon):
             td = self.shadow.step(td)["next"]
             td[keys.ACTION] = actions
+            for flag in FAILURES:
+                failed |= td[flag][:, 0]
         force_map = td[keys.FORCE_MAP].reshape(B, K, keys.N_TAXELS)
         yaw = state["observation", keys.MEASUREMENT][:, keys.YAW]  # (B, 1): psi_t, as measured
         costs = self.cost(force_map, actions.reshape(B, K, keys.ACTION_DIM), self.horizon, yaw)
-        index = costs.argmin(-1)
-        return OraclePlan(self.candidates.to(device)[index], index, costs)
+        # The simulator knows which candidates end the trial: they rank after all others.
+        failed = failed.reshape(B, K)
+        index = torch.where(failed & ~failed.all(-1, keepdim=True), torch.inf, costs).argmin(-1)
+        return OraclePlan(self.candidates.to(device)[index], index, costs, failed)
 
 
 class OracleController(SafetyGatedController):

@@ -16,6 +16,7 @@ split:                          # by trial; by_participant needs a `participant`
   val_fraction: 0.1             # early stopping
   test_fraction: 0.1            # held out for hmpc.metrics
   by_participant: false
+  anthropometry_groups: 0       # k > 0: hold out whole body types (k-means of the arms' sizes)
   seed: 0                       # keep equal to the predictor's so both hold out the same trials
 optim:
   lr: 1.0e-3                    # Adam

@@ -16,15 +16,16 @@ split:                          # by trial; by_participant needs a `participant`
   val_fraction: 0.1             # early stopping
   test_fraction: 0.1            # held out for hmpc.metrics
   by_participant: false
+  anthropometry_groups: 0       # k > 0: hold out whole body types (k-means of the arms' sizes)
   seed: 0                       # keep equal to the estimator's so both hold out the same trials
 optim:
   lr: 1.0e-3                    # Adam
   weight_decay: 0.0
-  batch_size: 32                # trials (decision-step sequences) per mini-batch
+  batch_size: 8                 # trials (decision-step sequences) per mini-batch
   grad_clip: 1.0                # max gradient norm
 train:
-  max_epochs: 200
-  patience: 15                  # epochs without a better validation loss before stopping
+  max_epochs: 400
+  patience: 30                  # epochs without a better validation loss before stopping
   min_delta: 0.0
   resume: true                  # continue from out_dir/train_state.pt when the recipe matches
 log:

@@ -261,6 +261,10 @@ def test_diverged_cloth_is_flagged_and_done(env2):
     assert nxt[keys.SIM_ERROR][:, 0].tolist() == [False, True]
     assert nxt["done"][:, 0].tolist() == [False, True]
     assert torch.isfinite(nxt[keys.MEASUREMENT]).all()
+    td = env2.reset()
+    env2._v[:, 0] = 100.0  # env 0's cloth flung at 100 m/s: the speed test trips
+    nxt = env2.step(td.set(keys.ACTION, torch.zeros(2, 4)))["next"]
+    assert nxt[keys.SIM_ERROR][:, 0].tolist() == [True, False]
 
 
 # --- TorchRL contract -----------------------------------------------------------------------------

@@ -28,6 +28,7 @@ def test_oracle_costs_are_true_rollouts_and_it_picks_the_minimum():
     cost = HapticCost.from_config(RECIPE["cost"])
     oracle = OraclePlanner(cfg, 1, candidates, cost, horizon_steps=5)
     plan = oracle.plan(env)
+    assert not plan.failed.any()  # 5 steps at 0.1 m/s end nothing: the minimum J is chosen
     assert plan.index.item() == plan.costs.argmin().item()
     assert torch.equal(plan.action[0], candidates.actions[plan.index[0]])
     # Replay two candidates by hand on a clone: the oracle's costs are those rollouts.
@@ -38,8 +39,9 @@ def test_oracle_costs_are_true_rollouts_and_it_picks_the_minimum():
         for _ in range(5):
             step[keys.ACTION] = candidates.actions[k : k + 1]
             step = clone.step(step)["next"]
-        expected = cost(step[keys.FORCE_MAP], candidates.actions[k], 5)
-        torch.testing.assert_close(plan.costs[0, k], expected[0], rtol=1e-4, atol=1e-4)
+        yaw = td[keys.MEASUREMENT][:, keys.YAW]
+        expected = cost(step[keys.FORCE_MAP], candidates.actions[k], 5, yaw)
+        torch.testing.assert_close(plan.costs[0, k], expected[0, 0], rtol=1e-4, atol=1e-4)
 
 
 def test_oracle_controller_dresses_the_full_arm_past_the_elbow():

@@ -146,6 +146,23 @@ def test_split_by_participant_keeps_people_apart(dataset):
         split_trials(dataset.exclude(PARTICIPANT), 0.2, 0.2, seed=0, by_participant=True)
 
 
+def test_split_by_anthropometry_holds_out_whole_body_types(dataset):
+    # Three clearly different body types (short, medium, long arms), several trials each.
+    n = dataset.batch_size[0]
+    g = torch.Generator().manual_seed(0)
+    kind = torch.arange(n) % 3
+    arms = torch.stack([0.25 + 0.05 * kind, 0.30 + 0.04 * kind], -1)
+    data = dataset.clone().set("anthropometry", arms + 1e-3 * torch.randn(n, 2, generator=g))
+    splits = split_trials(data, 0.3, 0.3, seed=0, by_participant=False, anthropometry_groups=3)
+    types = {k: set(kind[v].tolist()) for k, v in splits.items()}
+    assert all(len(t) == 1 for t in types.values())  # each split is exactly one body type
+    assert set.union(*types.values()) == {0, 1, 2}
+    with pytest.raises(ValueError, match="needs an 'anthropometry' entry"):
+        split_trials(dataset, 0.2, 0.2, seed=0, by_participant=False, anthropometry_groups=3)
+    with pytest.raises(ValueError, match="exclude each other"):
+        resolve_config("estimator", {"split": {"by_participant": True, "anthropometry_groups": 3}})
+
+
 def test_decision_steps_layout(dataset):
     steps = decision_steps(dataset)
     t = dataset[MEASUREMENT].shape[1]

@@ -52,7 +52,10 @@ class SolverConfig:
     damping: float = 1.0  # 1/s, air drag on every vertex
     contact_thickness: float = 0.004  # m kept between cloth vertices and skin
     gravity: float = 9.81
-    max_speed: float = 5.0  # m/s: above this a vertex has diverged
+    # m/s: above this a vertex has diverged. Contact projection alone can move a vertex a few mm
+    # in one 0.5 ms substep (6 m/s spikes that settle the next step, seen in stretched catches);
+    # a blow-up runs far past 20 m/s within a step or two.
+    max_speed: float = 20.0
     max_penetration: float = 0.02  # m: deeper than this inside the arm has diverged
     compile: bool = True  # torch.compile the substep (see the module doc); raises on failure
 
