@@ -196,6 +196,7 @@ def test_catch_lowered_in_time_passes(catch_runs):
     _, log = catch_runs
     assert not bool(log["safety"][:, 1].any())
     assert bool(log["success"][:, 1].any())
+    assert bool(log["inside"][log["success"][:, 1], 1].all())  # success needs the arm inside
     assert nanmax(log["force"][:, 1]) < 10.0
 
 

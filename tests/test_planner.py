@@ -20,6 +20,7 @@ from hmpc.keys import (
     TAXELS_FIST,
     TAXELS_FOREARM,
     TAXELS_UPPER_ARM,
+    YAW,
 )
 from hmpc.model_env import HapticModelEnv
 from hmpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
@@ -216,6 +217,17 @@ def test_fist_only_cost_ignores_a_forearm_catch(candidates):
         candidates.names[whole_arm.plan(start(model, below)).index.item()] == "forward_up/yaw+0.000"
     )
     assert candidates.names[fist_only.plan(start(model, below)).index.item()] == "forward/yaw+0.000"
+
+
+def test_gripper_frame_cost_reads_the_measured_yaw(candidates):
+    """Free of force, the planner goes where the gripper heads: +X at yaw 0, +Y at yaw pi/2."""
+    model = KinematicModel()  # zero force everywhere
+    cost = HapticCost(direction_frame="gripper")
+    planner = FixedSetPlanner(HapticModelEnv(model, cost), candidates)
+    td = start(model, (0.0, 0.0, 0.0), batch=2)
+    td[MEASUREMENT][1, YAW] = torch.pi / 2
+    names = [candidates.names[i] for i in planner.plan(td).index.tolist()]
+    assert names == ["forward/yaw+0.000", "along_upper_arm/yaw+0.000"]
 
 
 # --- the model env -----------------------------------------------------------------------

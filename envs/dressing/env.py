@@ -369,7 +369,9 @@ class DressingEnv(EnvBase):
             success = self._passed & clean
             terminated = safety | sim_error | collision | out_of_reach | complete
         elif cfg.scenario == "catch":
-            success = reached & clean
+            # The paper's criterion (elbow's X reached under 10 N) plus the arm in the sleeve: a
+            # sleeve dragged sideways off the fist also reaches the elbow's X, dressing nothing.
+            success = reached & inside & clean
             terminated = safety | sim_error | collision | out_of_reach | reached
         else:
             success = torch.zeros_like(safety)

@@ -6,7 +6,8 @@
   in front of it. Success: no safety stop and the seam (the opening's rim) has passed the elbow.
 - ``catch``: same distance, but the height is set per arm so that the sleeve's bottom seam meets
   the middle of the fist if the gripper moves straight along +X. Success: the gripper reached the
-  elbow's X without exceeding the force limit; reaching it ends the trial.
+  elbow's X without exceeding the force limit, with the arm in the sleeve; reaching it ends the
+  trial.
 """
 
 from __future__ import annotations
