@@ -61,6 +61,7 @@ from hmpc.keys import (
     ACTION,
     ACTION_DIM,
     ANTHROPOMETRY,
+    CHANNEL_GROUPS,
     FORCE_MAP,
     IS_INIT,
     MEAS_DIM,
@@ -131,6 +132,13 @@ def default_config(kind: str) -> dict:
         "optim": {"lr": 1.0e-3, "weight_decay": 0.0, "batch_size": 32, "grad_clip": 1.0},
         "train": {"max_epochs": 200, "patience": 15, "min_delta": 0.0, "resume": True},
         "log": {"logger": "wandb", "exp_name": kind, "progress": True},
+        # Relative weight of each channel group in G's loss (normalised units): the planner
+        # reads G's forces (through F), so the recipe may stress them.
+        **(
+            {"loss": {"channel_weights": {name: 1.0 for name in CHANNEL_GROUPS}}}
+            if kind == "predictor"
+            else {}
+        ),
     }
 
 
@@ -185,10 +193,14 @@ def _check_values(c: dict) -> None:
         "train.min_delta": c["train"]["min_delta"] >= 0,
         "log.logger": c["log"]["logger"] in ("wandb", "none"),
     }
+    for group, weight in c.get("loss", {}).get("channel_weights", {}).items():
+        checks[f"loss.channel_weights.{group}"] = 0 <= weight < float("inf")
     for name, ok in checks.items():
         if not ok:
-            section, key = name.split(".")
-            raise ValueError(f"config key {name!r} has an invalid value {c[section][key]!r}")
+            node = c
+            for part in name.split("."):
+                node = node[part]
+            raise ValueError(f"config key {name!r} has an invalid value {node!r}")
     if c["split"]["by_participant"] and c["split"]["anthropometry_groups"]:
         raise ValueError("split.by_participant and split.anthropometry_groups exclude each other")
     if c["split"]["val_fraction"] + c["split"]["test_fraction"] >= 1:
@@ -453,7 +465,7 @@ class _EstimatorTask:
         )
 
     @staticmethod
-    def loss(module: ForceMapEstimator, batch: TensorDict) -> torch.Tensor:
+    def loss(module: ForceMapEstimator, batch: TensorDict, config: dict) -> torch.Tensor:
         with set_recurrent_mode(True):
             out = module(batch)
         target = module.force_map_normalizer.normalize(batch[TARGET_FORCE_MAP])
@@ -482,12 +494,16 @@ class _PredictorTask:
         )
 
     @staticmethod
-    def loss(module: MeasurementPredictor, batch: TensorDict) -> torch.Tensor:
+    def loss(module: MeasurementPredictor, batch: TensorDict, config: dict) -> torch.Tensor:
         with set_recurrent_mode(True):
             out = module(batch)
         delta = batch[TARGET_MEASUREMENTS] - batch[MEASUREMENT].unsqueeze(-2)
         target = module.delta_normalizer.normalize(delta)
-        return torch.nn.functional.mse_loss(out[DELTA_NORMALIZED], target)
+        weights = torch.ones(MEAS_DIM, device=delta.device)
+        for name, weight in config["loss"]["channel_weights"].items():
+            weights[CHANNEL_GROUPS[name]] = weight
+        squared = (out[DELTA_NORMALIZED] - target).square() * weights
+        return squared.mean() / weights.mean()
 
 
 def train_estimator(
@@ -563,7 +579,7 @@ def _fit(
         while epoch < max_epochs and bad_epochs < patience:
             start = time.perf_counter()
             train_loss = _train_epoch(task, module, optimizer, train, config, generator, device)
-            val_loss = _evaluate(task, module, val, config["optim"]["batch_size"], device)
+            val_loss = _evaluate(task, module, val, config, device)
             if not (math.isfinite(train_loss) and math.isfinite(val_loss)):
                 raise RuntimeError(
                     f"{task.kind} training diverged at epoch {epoch + 1}: "
@@ -621,7 +637,7 @@ def _train_epoch(
     batches = order.split(batch_size)
     for idx in tqdm(batches, leave=False, desc="batches", disable=not config["log"]["progress"]):
         batch = train[idx].to(device)
-        loss = task.loss(module, batch)
+        loss = task.loss(module, batch, config)
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(module.parameters(), config["optim"]["grad_clip"])
@@ -633,12 +649,12 @@ def _train_epoch(
 
 @torch.no_grad()
 def _evaluate(
-    task: _Task, module: torch.nn.Module, data: TensorDict, batch_size: int, device: torch.device
+    task: _Task, module: torch.nn.Module, data: TensorDict, config: dict, device: torch.device
 ) -> float:
     module.eval()
     total = 0.0
-    for idx in torch.arange(data.batch_size[0]).split(batch_size):
-        total += task.loss(module, data[idx].to(device)).item() * len(idx)
+    for idx in torch.arange(data.batch_size[0]).split(config["optim"]["batch_size"]):
+        total += task.loss(module, data[idx].to(device), config).item() * len(idx)
     return total / data.batch_size[0]
 
 

@@ -28,6 +28,13 @@ train:
   patience: 30                  # epochs without a better validation loss before stopping
   min_delta: 0.0
   resume: true                  # continue from out_dir/train_state.pt when the recipe matches
+loss:
+  channel_weights:              # weight of each channel group in the (normalised) MSE
+    position: 1.0
+    velocity: 1.0
+    yaw: 1.0
+    force: 1.0
+    torque: 1.0
 log:
   logger: wandb                 # offline run in out_dir/wandb; "none": only out_dir/log.jsonl
   exp_name: predictor

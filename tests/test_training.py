@@ -65,6 +65,15 @@ def test_bad_config_raises_naming_the_key(config, match):
         resolve_config("estimator", config)
 
 
+def test_predictor_channel_weights_are_checked():
+    with pytest.raises(ValueError, match="unknown config key 'loss.channel_weights.forse'"):
+        resolve_config("predictor", {"loss": {"channel_weights": {"forse": 2.0}}})
+    with pytest.raises(ValueError, match="unknown config key 'loss'"):
+        resolve_config("estimator", {"loss": {"channel_weights": {"force": 2.0}}})
+    with pytest.raises(ValueError, match="'loss.channel_weights.force' has an invalid value"):
+        resolve_config("predictor", {"loss": {"channel_weights": {"force": -1.0}}})
+
+
 def test_config_merges_over_defaults():
     config = resolve_config("predictor", {"optim": {"lr": 1}, "train": {"max_epochs": 3}})
     assert config["optim"]["lr"] == 1.0 and isinstance(config["optim"]["lr"], float)
