@@ -67,3 +67,17 @@ def test_oracle_controller_dresses_the_full_arm_past_the_elbow():
     # It turned at the elbow: the gripper moved along the upper arm (+Y) after reaching it.
     elbow_x = env.participants[0].joints()["elbow"][0]
     assert path[:, 0].max() > elbow_x and path[-1, 1] - path[0, 1] > 0.1
+
+
+def test_oracle_controller_answers_to_the_safety_monitor():
+    cfg = DressingConfig(scenario="full_arm")
+    env = DressingEnv(cfg, batch_size=1, seed=0)
+    td = env.reset()
+    oracle = OracleController.from_recipe(
+        RECIPE, cfg, lambda: (env.get_state(), list(env.participants)), horizon_steps=1
+    )
+    assert oracle.step(td[keys.MEASUREMENT])[0, 0] > 0  # the oracle moves forward...
+    loaded = td[keys.MEASUREMENT].clone()
+    loaded[:, keys.FORCE] = torch.tensor([12.0, 0.0, 0.0])  # ...until 12 N at the gripper
+    assert torch.equal(oracle.step(loaded), torch.zeros(1, 4)) and oracle.stopped.all()
+    assert torch.equal(oracle.step(td[keys.MEASUREMENT]), torch.zeros(1, 4))  # latched
