@@ -121,6 +121,7 @@ def default_config(kind: str) -> dict:
             "input_std_floor": 1.0e-3,  # measurement/action units
             # force map [N] for F, measurement change for G
             "target_std_floor": 5.0e-2 if kind == "estimator" else 1.0e-3,
+            **({"dropout": 0.0} if kind == "predictor" else {}),  # between LSTM layers
         },
         "split": {
             "val_fraction": 0.1,
@@ -193,6 +194,8 @@ def _check_values(c: dict) -> None:
         "train.min_delta": c["train"]["min_delta"] >= 0,
         "log.logger": c["log"]["logger"] in ("wandb", "none"),
     }
+    if "dropout" in c["model"]:  # the predictor's
+        checks["model.dropout"] = 0 <= c["model"]["dropout"] < 1
     for group, weight in c.get("loss", {}).get("channel_weights", {}).items():
         checks[f"loss.channel_weights.{group}"] = 0 <= weight < float("inf")
     for name, ok in checks.items():
@@ -490,6 +493,7 @@ class _PredictorTask:
             Normalizer.from_data(delta, (horizon, MEAS_DIM), model["target_std_floor"]),
             hidden_size=model["hidden_size"],
             num_layers=model["num_layers"],
+            dropout=model["dropout"],
             horizon=horizon,
         )
 

@@ -78,6 +78,7 @@ class MeasurementPredictor(TensorDictSequential):
         hidden_size: LSTM cells per layer (paper: 50).
         num_layers: stacked LSTM layers (paper: 3).
         horizon: measurements predicted per decision step (paper: 20).
+        dropout: dropout between the LSTM layers while training (none at inference).
 
     Reads ``MEASUREMENT``, ``ACTION``, ``IS_INIT`` and optionally ``PREDICTOR_H``/``PREDICTOR_C``;
     writes ``PREDICTED_MEASUREMENTS``, ``DELTA_NORMALIZED`` and ``("next", PREDICTOR_H/C)``.
@@ -94,6 +95,7 @@ class MeasurementPredictor(TensorDictSequential):
         hidden_size: int = 50,
         num_layers: int = 3,
         horizon: int = STEPS_PER_DECISION,
+        dropout: float = 0.0,
     ) -> None:
         measurement_normalizer = measurement_normalizer or Normalizer(MEAS_DIM)
         action_normalizer = action_normalizer or Normalizer(ACTION_DIM)
@@ -108,6 +110,7 @@ class MeasurementPredictor(TensorDictSequential):
             input_size=MEAS_DIM + ACTION_DIM,
             hidden_size=hidden_size,
             num_layers=num_layers,
+            dropout=dropout,
             in_keys=[_INPUT, PREDICTOR_H, PREDICTOR_C, IS_INIT],
             out_keys=[_FEATURES, ("next", PREDICTOR_H), ("next", PREDICTOR_C)],
         )
@@ -132,6 +135,7 @@ class MeasurementPredictor(TensorDictSequential):
         self.hidden_size = hidden_size
         self.num_layers = num_layers
         self.horizon = horizon
+        self.dropout = dropout
 
     @property
     def measurement_normalizer(self) -> Normalizer:
@@ -154,6 +158,7 @@ class MeasurementPredictor(TensorDictSequential):
             "hidden_size": self.hidden_size,
             "num_layers": self.num_layers,
             "horizon": self.horizon,
+            "dropout": self.dropout,
         }
 
     def normalizers(self) -> dict[str, Normalizer]:
@@ -172,6 +177,7 @@ class MeasurementPredictor(TensorDictSequential):
             hidden_size=config["hidden_size"],
             num_layers=config["num_layers"],
             horizon=config["horizon"],
+            dropout=config.get("dropout", 0.0),  # absent from checkpoints made before it existed
         )
 
     def run(

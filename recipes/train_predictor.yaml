@@ -12,6 +12,7 @@ model:
   num_layers: 3
   input_std_floor: 1.0e-3       # smallest std of a measurement channel (its units)
   target_std_floor: 1.0e-3      # smallest std of a measurement change (its units)
+  dropout: 0.0                  # between the LSTM layers, while training only
 split:                          # by trial; by_participant needs a `participant` entry
   val_fraction: 0.1             # early stopping
   test_fraction: 0.1            # held out for hmpc.metrics
