@@ -135,7 +135,11 @@ class ForceMapEstimator(TensorDictSequential):
         )
 
     def run(
-        self, measurements: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+        self,
+        measurements: torch.Tensor,
+        h: torch.Tensor,
+        c: torch.Tensor,
+        last_only: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """The same computation on plain tensors, for the planner's inner loop.
 
@@ -147,10 +151,15 @@ class ForceMapEstimator(TensorDictSequential):
             h, c: (layers, N, hidden) recurrent state before the first measurement (nn.LSTM's
                 layout, not the tensordict's).
 
+            last_only: map only the last step (the planner's F o G reads nothing else).
+
         Returns:
-            The force map (N, T, 37) and the state (h, c) after the last measurement.
+            The force map (N, T, 37), or (N, 1, 37) with ``last_only``, and the state (h, c)
+            after the last measurement.
         """
         features, (h, c) = self.module[1].lstm(self.measurement_normalizer(measurements), (h, c))
+        if last_only:
+            features = features[:, -1:]
         return self.module[3].module(self.module[2].module(features)), h, c
 
     def initial_state(self, batch_size: int, device: torch.device | None = None) -> TensorDict:

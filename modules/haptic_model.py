@@ -172,6 +172,7 @@ class HapticModel(nn.Module):
             measurements.reshape(batch * k, horizon, MEAS_DIM),
             _per_candidate(state[ESTIMATOR_H], k),
             _per_candidate(state[ESTIMATOR_C], k),
+            last_only=True,
         )
         return force_map[:, -1].reshape(batch, k, -1)
 

@@ -184,6 +184,9 @@ def test_estimator_tensor_path_equals_tensordict_path():
         force_map, h1, _ = estimator.run(x, h.transpose(0, 1).contiguous(), c.transpose(0, 1))
     torch.testing.assert_close(force_map, expected, atol=1e-6, rtol=1e-6)
     assert h1.shape == (3, 3, 50)  # (layers, N, hidden)
+    with torch.no_grad():
+        last, _, _ = estimator.run(x, h.transpose(0, 1).contiguous(), c.transpose(0, 1), True)
+    torch.testing.assert_close(last, expected[:, -1:], atol=1e-6, rtol=1e-6)
 
 
 # --- Predictor G -------------------------------------------------------------------------
