@@ -68,6 +68,27 @@ class _AddDelta(nn.Module):
         return measurement.unsqueeze(-2) + self.delta_normalizer.denormalize(delta)
 
 
+def _lstm_step(
+    lstm: nn.LSTM, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """One time step of ``lstm`` (input (N, in), state (layers, N, hidden)), written out.
+
+    Same equations and weights as ``nn.LSTM``; for the single step G takes per decision it
+    runs in about half the time of ``nn.LSTM``'s oneDNN path at the planner's batch sizes.
+    """
+    hs, cs = [], []
+    for k in range(lstm.num_layers):
+        w_ih, w_hh = getattr(lstm, f"weight_ih_l{k}"), getattr(lstm, f"weight_hh_l{k}")
+        gates = torch.addmm(getattr(lstm, f"bias_ih_l{k}"), x, w_ih.t())
+        gates = torch.addmm(gates, h[k], w_hh.t()) + getattr(lstm, f"bias_hh_l{k}")
+        i, f, g, o = gates.chunk(4, dim=1)
+        c_k = torch.sigmoid(f) * c[k] + torch.sigmoid(i) * torch.tanh(g)
+        x = torch.sigmoid(o) * torch.tanh(c_k)
+        hs.append(x)
+        cs.append(c_k)
+    return x, torch.stack(hs), torch.stack(cs)
+
+
 class MeasurementPredictor(TensorDictSequential):
     """Recurrent predictor G: ``(measurement, action)`` -> ``predicted_measurements`` (20, 13).
 
@@ -185,7 +206,7 @@ class MeasurementPredictor(TensorDictSequential):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """One decision step on plain tensors, for the planner's inner loop.
 
-        The same submodules as the tensordict path (a test checks both give the same numbers)
+        The same weights as the tensordict path (a test checks both give the same numbers)
         without its per-call overhead, which dominates at the planner's small batches.
 
         Args:
@@ -196,9 +217,9 @@ class MeasurementPredictor(TensorDictSequential):
         Returns:
             Predicted measurements (N, horizon, 13) and the advanced state (h, c).
         """
-        x = self.module[0].module(measurement, action).unsqueeze(1)
-        features, (h, c) = self.module[1].lstm(x, (h, c))
-        delta = self.module[2].module(features[:, 0])
+        x = self.module[0].module(measurement, action)
+        features, h, c = _lstm_step(self.module[1].lstm, x, h, c)
+        delta = self.module[2].module(features)
         return self.module[3].module(measurement, delta), h, c
 
     def initial_state(self, batch_size: int, device: torch.device | None = None) -> TensorDict:
