@@ -1,7 +1,7 @@
 # Self-supervised data collection (paper Sec. III): `hmpc collect recipes/collect.yaml`.
 # Rerunning the same command resumes; chunk i is seeded with seed + i.
 out_dir: data/dressing
-trials: 2000              # the paper used 10,800; see the README for how long this takes here
+trials: 4000              # the paper used 10,800; see the README for how long this takes here
 trials_per_chunk: 25      # trials simulated together (one batched env) and written as one chunk
 workers: 2                # processes (one per core)
 steps: 600                # 6 s per trial at 100 Hz; a new random action every 20 steps
