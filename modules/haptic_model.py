@@ -75,6 +75,16 @@ class HapticModel(nn.Module):
             raise TypeError(f"predictor must be a MeasurementPredictor, got {type(predictor)}")
         self.estimator = estimator
         self.predictor = predictor
+        # Fixed by the architecture; looked up on every call, so computed once.
+        f_shape = (estimator.num_layers, estimator.hidden_size)
+        g_shape = (predictor.num_layers, predictor.hidden_size)
+        self._state_shapes = {
+            ESTIMATOR_H: f_shape,
+            ESTIMATOR_C: f_shape,
+            PREDICTOR_H: g_shape,
+            PREDICTOR_C: g_shape,
+            IS_INIT: (1,),
+        }
 
     @property
     def device(self) -> torch.device:
@@ -144,15 +154,18 @@ class HapticModel(nn.Module):
             segments.append(segment)
             if first_state is None:
                 first_state = TensorDict(
-                    {PREDICTOR_H: h.transpose(0, 1), PREDICTOR_C: c.transpose(0, 1)},
-                    batch_size=[n],
+                    {
+                        PREDICTOR_H: h.transpose(0, 1).reshape(batch, k, *h.shape[::2]),
+                        PREDICTOR_C: c.transpose(0, 1).reshape(batch, k, *c.shape[::2]),
+                    },
+                    batch_size=[batch, k],
                 )
             x = segment[:, -1]
         measurements = torch.cat(segments, dim=1)[:, :horizon].reshape(batch, k, horizon, MEAS_DIM)
         return Forecast(
             force_map=self._estimate_ahead(measurements, state),
             measurements=measurements,
-            predictor_state=first_state.reshape(batch, k),
+            predictor_state=first_state,
         )
 
     def estimate_ahead(self, measurements: torch.Tensor, state: TensorDictBase) -> torch.Tensor:
@@ -203,20 +216,21 @@ class HapticModel(nn.Module):
     ) -> torch.Tensor:
         if not isinstance(x, torch.Tensor):
             raise ValueError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-        expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
         if x.ndim != len(shape) or any(
             s is not None and s != d for s, d in zip(shape, x.shape, strict=True)
         ):
+            expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ")"
             raise ValueError(f"{name} must have shape {expected}, got {tuple(x.shape)}")
-        if any(d == 0 for d in x.shape):
+        if 0 in x.shape:
             raise ValueError(f"{name} has an empty dimension: {tuple(x.shape)}")
         if not x.is_floating_point():
             raise ValueError(f"{name} must be floating point, got {x.dtype}")
-        if x.device != self.device:
-            raise ValueError(f"{name} is on {x.device} but the model is on {self.device}")
+        reference = self.estimator.measurement_normalizer.mean  # the model's device and dtype
+        if x.device != reference.device:
+            raise ValueError(f"{name} is on {x.device} but the model is on {reference.device}")
         if not torch.isfinite(x).all():
             raise ValueError(f"{name} contains NaN or inf")
-        return x.to(self.dtype)
+        return x.to(reference.dtype)
 
     def _begin(self, state: TensorDictBase, batch: int) -> TensorDict:
         """Validate ``state`` and return a shallow copy with ``IS_INIT`` rows reset."""
@@ -224,17 +238,11 @@ class HapticModel(nn.Module):
             raise ValueError(f"state must be a TensorDict, got {type(state).__name__}")
         if tuple(state.batch_size) != (batch,):
             raise ValueError(f"state has batch size {tuple(state.batch_size)}, expected ({batch},)")
-        expected = {
-            ESTIMATOR_H: (self.estimator.num_layers, self.estimator.hidden_size),
-            ESTIMATOR_C: (self.estimator.num_layers, self.estimator.hidden_size),
-            PREDICTOR_H: (self.predictor.num_layers, self.predictor.hidden_size),
-            PREDICTOR_C: (self.predictor.num_layers, self.predictor.hidden_size),
-            IS_INIT: (1,),
-        }
-        for key, shape in expected.items():
-            if key not in state.keys():
+        keys = state.keys()
+        for key, shape in self._state_shapes.items():
+            if key not in keys:
                 raise ValueError(f"state is missing key {key!r} (use model.initial_state)")
-            if tuple(state[key].shape[1:]) != shape:
+            if state[key].shape[1:] != shape:
                 raise ValueError(
                     f"state[{key!r}] must have shape ({batch}, {', '.join(map(str, shape))}), "
                     f"got {tuple(state[key].shape)}"
