@@ -217,6 +217,13 @@ class SafetyMonitor:
         return torch.where(self._tripped.unsqueeze(-1), torch.zeros_like(action), action)
 
 
+def check_replan_every(replan_every: int) -> int:
+    """``tau_p``, env steps between decisions: an int >= 1, or ``ValueError``."""
+    if isinstance(replan_every, bool) or not isinstance(replan_every, int) or replan_every < 1:
+        raise ValueError(f"replan_every must be an int >= 1, got {replan_every!r}")
+    return replan_every
+
+
 class SafetyGatedController:
     """What every controller here shares: a step counter and a :class:`SafetyMonitor` that
     checks each measurement before, and zeroes the action after, whatever decides it."""
@@ -267,10 +274,8 @@ class HapticMPCController(SafetyGatedController):
     ) -> None:
         if not isinstance(planner.env, HapticModelEnv):
             raise TypeError(f"planner must plan on a HapticModelEnv, got {type(planner.env)}")
-        if isinstance(replan_every, bool) or not isinstance(replan_every, int) or replan_every < 1:
-            raise ValueError(f"replan_every must be an int >= 1, got {replan_every!r}")
         self.planner = planner
-        self.replan_every = replan_every
+        self.replan_every = check_replan_every(replan_every)
         super().__init__(safety)
 
     @classmethod

@@ -82,10 +82,10 @@ def _controllers(
 
 def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]:
     trials = int(recipe["trials"])
-    rows = len(recipe["horizons"]) + 1 + bool(recipe["oracle"])
+    n_rows = len(recipe["horizons"]) + 1 + bool(recipe["oracle"])
     env = DressingEnv(
         DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})}),
-        batch_size=trials * rows,
+        batch_size=trials * n_rows,
         seed=int(recipe["seed"]),
     )
     controllers = _controllers(recipe, model, trials, env)

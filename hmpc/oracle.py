@@ -20,7 +20,13 @@ from tensordict import TensorDict, TensorDictBase
 
 from hmpc import keys
 from hmpc.candidates import CandidateSet
-from hmpc.controller import SafetyGatedController, SafetyMonitor, as_measurement, load_recipe
+from hmpc.controller import (
+    SafetyGatedController,
+    SafetyMonitor,
+    as_measurement,
+    check_replan_every,
+    load_recipe,
+)
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
@@ -133,7 +139,8 @@ class OracleController(SafetyGatedController):
             raise ValueError(
                 f"safety monitor has {safety.batch_size} envs, the planner {planner.batch_size}"
             )
-        self.planner, self.source, self.replan_every = planner, source, replan_every
+        self.planner, self.source = planner, source
+        self.replan_every = check_replan_every(replan_every)
         super().__init__(safety)
 
     @classmethod
@@ -163,7 +170,9 @@ class OracleController(SafetyGatedController):
 
     def reset(self, batch_size: int | None = None) -> None:
         super().reset(batch_size)
-        self._action = torch.zeros(self.safety.batch_size, keys.ACTION_DIM)
+        self._action = torch.zeros(
+            self.safety.batch_size, keys.ACTION_DIM, device=self.safety.device
+        )
         self._plan = None
 
     def step(self, measurement: torch.Tensor) -> torch.Tensor:
