@@ -204,6 +204,9 @@ def _check_values(c: dict) -> None:
             for part in name.split("."):
                 node = node[part]
             raise ValueError(f"config key {name!r} has an invalid value {node!r}")
+    weights = c.get("loss", {}).get("channel_weights", {})
+    if weights and not any(w > 0 for w in weights.values()):
+        raise ValueError("loss.channel_weights needs at least one weight > 0")
     if c["split"]["by_participant"] and c["split"]["anthropometry_groups"]:
         raise ValueError("split.by_participant and split.anthropometry_groups exclude each other")
     if c["split"]["val_fraction"] + c["split"]["test_fraction"] >= 1:

@@ -72,6 +72,9 @@ def test_predictor_channel_weights_are_checked():
         resolve_config("estimator", {"loss": {"channel_weights": {"force": 2.0}}})
     with pytest.raises(ValueError, match="'loss.channel_weights.force' has an invalid value"):
         resolve_config("predictor", {"loss": {"channel_weights": {"force": -1.0}}})
+    zero = {name: 0.0 for name in ("position", "velocity", "yaw", "force", "torque")}
+    with pytest.raises(ValueError, match="at least one weight > 0"):
+        resolve_config("predictor", {"loss": {"channel_weights": zero}})
 
 
 def test_config_merges_over_defaults():
