@@ -96,7 +96,8 @@ class OraclePlanner:
         clones = state.apply(lambda t: t.repeat_interleave(K, dim=0), batch_size=[B * K])
         self.shadow.set_state(clones, [p for p in participants for _ in range(K)])
         device = self.shadow.device
-        actions = self.candidates.to(device).repeat(B, 1)  # (B*K, 4), candidate-minor
+        candidates = self.candidates.to(device)
+        actions = candidates.repeat(B, 1)  # (B*K, 4), candidate-minor
         td = TensorDict({keys.ACTION: actions}, batch_size=[B * K], device=device)
         failed = torch.zeros(B * K, dtype=torch.bool, device=device)
         for _ in range(self.horizon):
@@ -110,7 +111,7 @@ class OraclePlanner:
         # The simulator knows which candidates end the trial: they rank after all others.
         failed = failed.reshape(B, K)
         index = torch.where(failed & ~failed.all(-1, keepdim=True), torch.inf, costs).argmin(-1)
-        return OraclePlan(self.candidates.to(device)[index], index, costs, failed)
+        return OraclePlan(candidates[index], index, costs, failed)
 
 
 class OracleController(SafetyGatedController):

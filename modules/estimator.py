@@ -150,7 +150,6 @@ class ForceMapEstimator(TensorDictSequential):
             measurements: (N, T, 13) raw measurements.
             h, c: (layers, N, hidden) recurrent state before the first measurement (nn.LSTM's
                 layout, not the tensordict's).
-
             last_only: map only the last step (the planner's F o G reads nothing else).
 
         Returns:

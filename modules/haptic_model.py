@@ -152,11 +152,12 @@ class HapticModel(nn.Module):
         for _ in range(math.ceil(horizon / self.predictor.horizon)):
             segment, h, c = self.predictor.run(x, a, h, c)
             segments.append(segment)
-            if first_state is None:
+            if first_state is None:  # (layers, B * K, hidden) -> (B, K, layers, hidden)
+                layers, _, hidden = h.shape
                 first_state = TensorDict(
                     {
-                        PREDICTOR_H: h.transpose(0, 1).reshape(batch, k, *h.shape[::2]),
-                        PREDICTOR_C: c.transpose(0, 1).reshape(batch, k, *c.shape[::2]),
+                        PREDICTOR_H: h.transpose(0, 1).reshape(batch, k, layers, hidden),
+                        PREDICTOR_C: c.transpose(0, 1).reshape(batch, k, layers, hidden),
                     },
                     batch_size=[batch, k],
                 )

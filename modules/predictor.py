@@ -207,7 +207,8 @@ class MeasurementPredictor(TensorDictSequential):
         """One decision step on plain tensors, for the planner's inner loop.
 
         The same weights as the tensordict path (a test checks both give the same numbers)
-        without its per-call overhead, which dominates at the planner's small batches.
+        without its per-call overhead, which dominates at the planner's small batches. It is an
+        inference path: it never applies ``dropout``, which ``nn.LSTM`` does while training.
 
         Args:
             measurement: (N, 13) raw measurement x_t.
