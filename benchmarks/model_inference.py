@@ -79,7 +79,7 @@ def main() -> None:
     def per_candidate_loop() -> list:
         return [model.forecast(x, state, actions[:, i : i + 1], horizon) for i in range(k)]
 
-    with torch.no_grad():
+    with torch.inference_mode():  # as in HapticMPCController.step
         _, state = model.estimate(x, model.initial_state(1))
         results = {
             "estimator_step": measure(lambda: model.estimate(x, state), args.reps, args.warmup),

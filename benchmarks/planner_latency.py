@@ -4,7 +4,8 @@ Runs the real ``hmpc.modules.HapticModel`` (3 x 50 LSTM estimator and predictor,
 weights: latency does not depend on training) through :class:`hmpc.planner.FixedSetPlanner`
 for B = 1 and 32 envs and H = 20 (one G step) and 100 (1 s, by recursion). For each it also
 times ``model.forecast`` alone (the floor: the planner's own overhead is the difference) and a
-naive baseline that scores the candidates one by one in a Python loop.
+naive baseline that scores the candidates one by one in a Python loop. Everything runs under
+``torch.inference_mode()``, as in ``HapticMPCController.step``.
 
 Usage::
 
@@ -92,7 +93,7 @@ def main() -> int:
         "load_average_1min_before": round(os.getloadavg()[0], 2),
         "cases": [],
     }
-    with torch.no_grad():
+    with torch.inference_mode():
         for batch, horizon, share in CASES:
             reps = max(5, int(args.reps * share))
             env = HapticModelEnv(model, HapticCost(), horizon_steps=horizon)

@@ -332,7 +332,7 @@ class HapticMPCController(SafetyGatedController):
         self._force_map = None
         self._plan = None
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def step(self, measurement: torch.Tensor) -> torch.Tensor:
         """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
         x, single = as_measurement(measurement, self.safety.batch_size, self.env.device)

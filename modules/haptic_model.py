@@ -64,7 +64,8 @@ class HapticModel(nn.Module):
     never modify the state they are given; they return a new one.
 
     F runs every 10 ms (:meth:`estimate`); G once per decision (:meth:`forecast`, then
-    :meth:`commit` with the chosen candidate). Wrap planning calls in ``torch.no_grad()``.
+    :meth:`commit` with the chosen candidate). Wrap planning calls in
+    ``torch.inference_mode()`` (as the controller does) or ``torch.no_grad()``.
     """
 
     def __init__(self, estimator: ForceMapEstimator, predictor: MeasurementPredictor) -> None:
@@ -237,18 +238,18 @@ class HapticModel(nn.Module):
         """Validate ``state`` and return a shallow copy with ``IS_INIT`` rows reset."""
         if not isinstance(state, TensorDictBase):
             raise ValueError(f"state must be a TensorDict, got {type(state).__name__}")
-        if tuple(state.batch_size) != (batch,):
+        if state.batch_size != (batch,):
             raise ValueError(f"state has batch size {tuple(state.batch_size)}, expected ({batch},)")
-        keys = state.keys()
+        out = state.clone(recurse=False)  # other keys a caller keeps in the state survive
         for key, shape in self._state_shapes.items():
-            if key not in keys:
+            value = out.get(key, None)
+            if value is None:
                 raise ValueError(f"state is missing key {key!r} (use model.initial_state)")
-            if state[key].shape[1:] != shape:
+            if value.shape[1:] != shape:
                 raise ValueError(
                     f"state[{key!r}] must have shape ({batch}, {', '.join(map(str, shape))}), "
-                    f"got {tuple(state[key].shape)}"
+                    f"got {tuple(value.shape)}"
                 )
-        out = state.clone(recurse=False)  # other keys a caller keeps in the state survive
         is_init = out[IS_INIT]
         if is_init.any():
             reset = is_init.view(batch, 1, 1)

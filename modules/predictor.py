@@ -73,17 +73,17 @@ def _lstm_step(
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """One time step of ``lstm`` (input (N, in), state (layers, N, hidden)), written out.
 
-    Same equations and weights as ``nn.LSTM``; for the single step G takes per decision it
-    runs in about half the time of ``nn.LSTM``'s oneDNN path at the planner's batch sizes.
+    Same equations and weights as ``nn.LSTM`` (gates i, f, g, o); for the single step G takes
+    per decision it runs in about half the time of ``nn.LSTM``'s oneDNN path at the planner's
+    batch sizes. One sigmoid over all four gates (g's is unused) costs less than four calls.
     """
+    n = lstm.hidden_size
     hs, cs = [], []
-    for k in range(lstm.num_layers):
-        w_ih, w_hh = getattr(lstm, f"weight_ih_l{k}"), getattr(lstm, f"weight_hh_l{k}")
-        gates = torch.addmm(getattr(lstm, f"bias_ih_l{k}"), x, w_ih.t())
-        gates = torch.addmm(gates, h[k], w_hh.t()) + getattr(lstm, f"bias_hh_l{k}")
-        i, f, g, o = gates.chunk(4, dim=1)
-        c_k = torch.sigmoid(f) * c[k] + torch.sigmoid(i) * torch.tanh(g)
-        x = torch.sigmoid(o) * torch.tanh(c_k)
+    for k, (w_ih, w_hh, b_ih, b_hh) in enumerate(lstm.all_weights):
+        gates = torch.addmm(b_ih, x, w_ih.t()).addmm_(h[k], w_hh.t()).add_(b_hh)
+        s = torch.sigmoid(gates)
+        c_k = torch.addcmul(s[:, n : 2 * n] * c[k], s[:, :n], torch.tanh(gates[:, 2 * n : 3 * n]))
+        x = s[:, 3 * n :] * torch.tanh(c_k)
         hs.append(x)
         cs.append(c_k)
     return x, torch.stack(hs), torch.stack(cs)
