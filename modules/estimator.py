@@ -32,6 +32,7 @@ from torchrl.modules import LSTMModule
 
 from hmpc.keys import ESTIMATOR_C, ESTIMATOR_H, FORCE_MAP, IS_INIT, MEAS_DIM, MEASUREMENT, N_TAXELS
 
+from .lstm_step import lstm_step
 from .normalization import Normalizer
 
 __all__ = ["FORCE_MAP_NORMALIZED", "ForceMapEstimator"]
@@ -141,7 +142,8 @@ class ForceMapEstimator(TensorDictSequential):
         c: torch.Tensor,
         last_only: bool = False,
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The same computation on plain tensors, for the planner's inner loop.
+        """The same computation on plain tensors, for the control loop (the 100 Hz step and the
+        planner's inner loop).
 
         The tensordict path costs ~10x the LSTM itself at the planner's small batches; this
         one calls the same submodules directly (a test checks both give the same numbers).
@@ -156,7 +158,12 @@ class ForceMapEstimator(TensorDictSequential):
             The force map (N, T, 37), or (N, 1, 37) with ``last_only``, and the state (h, c)
             after the last measurement.
         """
-        features, (h, c) = self.module[1].lstm(self.measurement_normalizer(measurements), (h, c))
+        lstm, x = self.module[1].lstm, self.measurement_normalizer(measurements)
+        if x.shape[1] == 1:  # the 100 Hz step: the written-out step is ~2x faster than nn.LSTM
+            features, h, c = lstm_step(lstm, x[:, 0], h, c)
+            features = features.unsqueeze(1)
+        else:
+            features, (h, c) = lstm(x, (h, c))
         if last_only:
             features = features[:, -1:]
         return self.module[3].module(self.module[2].module(features)), h, c

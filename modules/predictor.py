@@ -37,6 +37,7 @@ from hmpc.keys import (
     STEPS_PER_DECISION,
 )
 
+from .lstm_step import lstm_step
 from .normalization import Normalizer
 
 __all__ = ["DELTA_NORMALIZED", "MeasurementPredictor"]
@@ -66,27 +67,6 @@ class _AddDelta(nn.Module):
 
     def forward(self, measurement: torch.Tensor, delta: torch.Tensor) -> torch.Tensor:
         return measurement.unsqueeze(-2) + self.delta_normalizer.denormalize(delta)
-
-
-def _lstm_step(
-    lstm: nn.LSTM, x: torch.Tensor, h: torch.Tensor, c: torch.Tensor
-) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """One time step of ``lstm`` (input (N, in), state (layers, N, hidden)), written out.
-
-    Same equations and weights as ``nn.LSTM`` (gates i, f, g, o); for the single step G takes
-    per decision it runs in about half the time of ``nn.LSTM``'s oneDNN path at the planner's
-    batch sizes. One sigmoid over all four gates (g's is unused) costs less than four calls.
-    """
-    n = lstm.hidden_size
-    hs, cs = [], []
-    for k, (w_ih, w_hh, b_ih, b_hh) in enumerate(lstm.all_weights):
-        gates = torch.addmm(b_ih, x, w_ih.t()).addmm_(h[k], w_hh.t()).add_(b_hh)
-        s = torch.sigmoid(gates)
-        c_k = torch.addcmul(s[:, n : 2 * n] * c[k], s[:, :n], torch.tanh(gates[:, 2 * n : 3 * n]))
-        x = s[:, 3 * n :] * torch.tanh(c_k)
-        hs.append(x)
-        cs.append(c_k)
-    return x, torch.stack(hs), torch.stack(cs)
 
 
 class MeasurementPredictor(TensorDictSequential):
@@ -219,7 +199,7 @@ class MeasurementPredictor(TensorDictSequential):
             Predicted measurements (N, horizon, 13) and the advanced state (h, c).
         """
         x = self.module[0].module(measurement, action)
-        features, h, c = _lstm_step(self.module[1].lstm, x, h, c)
+        features, h, c = lstm_step(self.module[1].lstm, x, h, c)
         delta = self.module[2].module(features)
         return self.module[3].module(measurement, delta), h, c
 

@@ -33,6 +33,7 @@ from hmpc.modules import (
     read_checkpoint,
     save_checkpoint,
 )
+from hmpc.modules.lstm_step import lstm_step
 
 
 def _normalizer(shape, seed: int, scale: float = 1.0) -> Normalizer:
@@ -187,6 +188,42 @@ def test_estimator_tensor_path_equals_tensordict_path():
     with torch.no_grad():
         last, _, _ = estimator.run(x, h.transpose(0, 1).contiguous(), c.transpose(0, 1), True)
     torch.testing.assert_close(last, expected[:, -1:], atol=1e-6, rtol=1e-6)
+
+
+def test_estimator_single_step_tensor_path_equals_tensordict_path():
+    # T = 1 takes the written-out step (lstm_step), not nn.LSTM: both must agree.
+    estimator = _estimator()
+    x, h, c = torch.randn(5, MEAS_DIM) * 2, torch.randn(5, 3, 50), torch.randn(5, 3, 50)
+    td = TensorDict(
+        {
+            MEASUREMENT: x,
+            IS_INIT: torch.zeros(5, 1, dtype=torch.bool),
+            ESTIMATOR_H: h,
+            ESTIMATOR_C: c,
+        },
+        batch_size=[5],
+    )
+    with torch.no_grad():
+        out = estimator(td)
+        force_map, h1, c1 = estimator.run(
+            x.unsqueeze(1), h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous()
+        )
+    torch.testing.assert_close(force_map[:, 0], out[FORCE_MAP], atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(h1.transpose(0, 1), out["next", ESTIMATOR_H], atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(c1.transpose(0, 1), out["next", ESTIMATOR_C], atol=1e-6, rtol=1e-6)
+
+
+def test_lstm_step_matches_nn_lstm_and_rejects_a_sequence():
+    lstm = torch.nn.LSTM(7, 11, num_layers=2, batch_first=True)
+    x, h, c = torch.randn(4, 7), torch.randn(2, 4, 11), torch.randn(2, 4, 11)
+    with torch.no_grad():
+        y, h1, c1 = lstm_step(lstm, x, h, c)
+        ref, (h_ref, c_ref) = lstm(x.unsqueeze(1), (h, c))
+    torch.testing.assert_close(y, ref[:, 0], atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(h1, h_ref, atol=1e-6, rtol=1e-6)
+    torch.testing.assert_close(c1, c_ref, atol=1e-6, rtol=1e-6)
+    with pytest.raises(ValueError, match="shape"):
+        lstm_step(lstm, x.unsqueeze(1), h, c)
 
 
 # --- Predictor G -------------------------------------------------------------------------
