@@ -53,20 +53,6 @@ def taxel_weights(parts: Sequence[str] | Mapping[str, float]) -> torch.Tensor:
 DIRECTION_FRAMES = ("torso", "gripper")
 
 
-def turned_by_yaw(direction: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
-    """``R_z(yaw) direction``: (3,) rotated about the vertical by every yaw (...) -> (..., 3).
-
-    Example:
-        >>> d = turned_by_yaw(torch.tensor([1.0, 0.0, 0.5]), torch.tensor([0.0, torch.pi / 2]))
-        >>> d.round(decimals=3).abs()
-        tensor([[1.0000, 0.0000, 0.5000],
-                [0.0000, 1.0000, 0.5000]])
-    """
-    cos, sin = torch.cos(yaw), torch.sin(yaw)
-    dx, dy, dz = direction.unbind(-1)
-    return torch.stack([dx * cos - dy * sin, dx * sin + dy * cos, dz.expand_as(cos)], -1)
-
-
 class HapticCost(nn.Module):
     """Cost J of equation (1) for a held action and the force map it leads to.
 
@@ -127,6 +113,12 @@ class HapticCost(nn.Module):
         # Buffers so that .to(device) moves them with the planner that owns the cost.
         self.register_buffer("taxel_weights", weights)
         self.register_buffer("direction", direction_t)
+        # v . R_z(psi) d = cos(psi) (vx dx + vy dy) + sin(psi) (vy dx - vx dy) + vz dz: the three
+        # brackets are v @ turning_basis, so turning d costs one matmul and a dot with
+        # (cos, sin, 1) instead of rotating d for every yaw (the planner's hot path).
+        dx, dy, dz = direction_t.tolist()
+        basis = torch.tensor([[dx, -dy, 0.0], [dy, dx, 0.0], [0.0, 0.0, dz]])
+        self.register_buffer("turning_basis", basis)
 
     @classmethod
     def from_config(cls, config: Mapping) -> HapticCost:
@@ -170,17 +162,17 @@ class HapticCost(nn.Module):
             raise ValueError("action contains NaN or inf")
         # |f|: the learned estimator may predict slightly negative forces; equation (1) is a norm.
         weighted_force = force_map.abs() @ self.taxel_weights
-        direction = self.direction
+        velocity = action[..., :3]
         if self.direction_frame == "gripper":
             if yaw is None:
                 raise ValueError('direction_frame="gripper" needs the gripper yaw')
             if not torch.isfinite(yaw).all():
                 raise ValueError("yaw contains NaN or inf")
-            direction = turned_by_yaw(self.direction, yaw)
-        progress = (action[..., :3] * direction).sum(-1)
-        yaw_step = action[..., 3].abs()
-        return (
-            self.w_force * weighted_force.square()
-            - self.w_progress * horizon_steps * progress
-            + self.w_yaw * horizon_steps * yaw_step
+            turn = torch.stack([yaw.cos(), yaw.sin(), torch.ones_like(yaw)], -1)
+            progress = torch.linalg.vecdot(velocity @ self.turning_basis, turn)
+        else:
+            progress = velocity @ self.direction
+        force_term = self.w_force * weighted_force.square()
+        return torch.sub(force_term, progress, alpha=self.w_progress * horizon_steps).add_(
+            action[..., 3].abs(), alpha=self.w_yaw * horizon_steps
         )

@@ -63,6 +63,22 @@ def test_gripper_frame_direction_turns_with_the_measured_yaw():
     actions = torch.stack([forward, along_upper_arm])  # (K=2, 4)
     costs = cost(torch.zeros(2, 2, N_TAXELS), actions, 20, torch.tensor([[0.0], [torch.pi / 2]]))
     assert costs.argmin(-1).tolist() == [0, 1]
+    # Any d_bar, any velocity: v . R_z(psi) d_bar, with R_z written out.
+    d_bar, psi = torch.tensor([0.6, -0.3, 0.5]), torch.tensor([0.3, -1.2, 2.5])
+    v = torch.tensor([[0.05, 0.02, -0.04], [0.0, -0.1, 0.03], [0.08, 0.06, 0.0]])
+    turned = torch.stack(
+        [
+            d_bar[0] * psi.cos() - d_bar[1] * psi.sin(),
+            d_bar[0] * psi.sin() + d_bar[1] * psi.cos(),
+            d_bar[2].expand(3),
+        ],
+        -1,
+    )
+    general = HapticCost(direction=d_bar.tolist(), direction_frame="gripper", w_yaw=0.0)
+    torch.testing.assert_close(
+        general(zero_force, torch.cat([v, torch.zeros(3, 1)], -1), 20, psi),
+        -20.0 * 20 * (v * turned).sum(-1),
+    )
     with pytest.raises(ValueError, match="needs the gripper yaw"):
         cost(zero_force, forward, 20)
     with pytest.raises(ValueError, match="yaw contains NaN"):
