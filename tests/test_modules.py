@@ -74,6 +74,13 @@ def _seq(measurement: torch.Tensor, **extra) -> TensorDict:
     return TensorDict({MEASUREMENT: measurement, IS_INIT: is_init, **extra}, batch_size=[n, t])
 
 
+def _step(measurement: torch.Tensor, **extra) -> TensorDict:
+    """One mid-trial step (IS_INIT unset) of (B, 13) measurements, with ``extra`` entries."""
+    n = measurement.shape[0]
+    is_init = torch.zeros(n, 1, dtype=torch.bool)
+    return TensorDict({MEASUREMENT: measurement, IS_INIT: is_init, **extra}, batch_size=[n])
+
+
 def _estimate_steps(model: HapticModel, state, measurements: torch.Tensor) -> torch.Tensor:
     """Step-mode estimator over (B, H, 13); returns the force map after the last step."""
     force_map = None
@@ -194,17 +201,8 @@ def test_estimator_single_step_tensor_path_equals_tensordict_path():
     # T = 1 takes the written-out step (lstm_step), not nn.LSTM: both must agree.
     estimator = _estimator()
     x, h, c = torch.randn(5, MEAS_DIM) * 2, torch.randn(5, 3, 50), torch.randn(5, 3, 50)
-    td = TensorDict(
-        {
-            MEASUREMENT: x,
-            IS_INIT: torch.zeros(5, 1, dtype=torch.bool),
-            ESTIMATOR_H: h,
-            ESTIMATOR_C: c,
-        },
-        batch_size=[5],
-    )
     with torch.no_grad():
-        out = estimator(td)
+        out = estimator(_step(x, **{ESTIMATOR_H: h, ESTIMATOR_C: c}))
         force_map, h1, c1 = estimator.run(
             x.unsqueeze(1), h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous()
         )
@@ -249,18 +247,8 @@ def test_predictor_tensor_path_equals_tensordict_path():
     predictor = _predictor()
     x, a = torch.randn(4, MEAS_DIM), torch.randn(4, ACTION_DIM) * 0.1
     h, c = torch.randn(4, 3, 50), torch.randn(4, 3, 50)
-    td = TensorDict(
-        {
-            MEASUREMENT: x,
-            ACTION: a,
-            IS_INIT: torch.zeros(4, 1, dtype=torch.bool),
-            PREDICTOR_H: h,
-            PREDICTOR_C: c,
-        },
-        batch_size=[4],
-    )
     with torch.no_grad():
-        out = predictor(td)
+        out = predictor(_step(x, **{ACTION: a, PREDICTOR_H: h, PREDICTOR_C: c}))
         predicted, h1, c1 = predictor.run(
             x, a, h.transpose(0, 1).contiguous(), c.transpose(0, 1).contiguous()
         )
