@@ -6,6 +6,7 @@ value) and an unknown key is an error.
     hmpc collect [recipes/collect.yaml] [--set trials=100]
     hmpc train recipes/train_estimator.yaml [--set train.max_epochs=5]
     hmpc evaluate --estimator E.pt --predictor P.pt --dataset data/dressing --out outputs/metrics
+    hmpc evaluate --predictor P.pt --dataset data/dressing --split val   # model selection
     hmpc demo [recipes/demo.yaml]
 """
 
@@ -65,11 +66,17 @@ def main(argv: list[str] | None = None) -> int:
         p = sub.add_parser(name)
         p.add_argument("recipe", nargs="?" if default else None, default=default)
         p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
-    ev = sub.add_parser("evaluate", help="held-out metrics report for a checkpoint pair")
-    ev.add_argument("--estimator", required=True)
-    ev.add_argument("--predictor", required=True)
+    ev = sub.add_parser("evaluate", help="held-out metrics report for F, G or the pair")
+    ev.add_argument("--estimator")
+    ev.add_argument("--predictor")
     ev.add_argument("--dataset", required=True)
     ev.add_argument("--out", default="outputs/metrics")
+    ev.add_argument(
+        "--split",
+        default="test",
+        choices=("test", "val"),  # hmpc.metrics.EVAL_SPLITS, without importing torch here
+        help="test: the held-out report; val: compare candidate models without reading test",
+    )
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -85,7 +92,9 @@ def main(argv: list[str] | None = None) -> int:
         from hmpc.metrics import evaluate
         from hmpc.training import load_dataset
 
-        results = evaluate(args.estimator, args.predictor, load_dataset(args.dataset), args.out)
+        results = evaluate(
+            args.estimator, args.predictor, load_dataset(args.dataset), args.out, split=args.split
+        )
         print(json.dumps(results.get("targets", results), indent=1))
     elif args.command == "demo":
         from hmpc.demo import run_demo

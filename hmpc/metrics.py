@@ -2,7 +2,9 @@
 
 The held-out trials are the ``test`` split that each checkpoint's own recipe defines
 (:func:`hmpc.training.split_trials`), recomputed on the same dataset (checked through the
-dataset fingerprint). F o G is scored on trials held out from both models.
+dataset fingerprint). F o G is scored on trials held out from both models. ``split="val"``
+scores the validation trials instead: compare candidate models there, so that the test split
+is read once, for the model chosen.
 
 - Estimator F: per-taxel MAE [N], MAE of the total arm force ||f||_1 [N], argmax-taxel
   accuracy on steps whose true total force exceeds 1 N. Baselines: the all-zero map and
@@ -76,6 +78,7 @@ __all__ = [
 HORIZONS_S = (0.01, 0.05, 0.2)
 CONTACT_THRESHOLD_N = 1.0
 TARGET_RATIO = 0.5
+EVAL_SPLITS = ("test", "val")
 
 
 class RidgeRegression:
@@ -260,19 +263,28 @@ def evaluate(
     dataset: TensorDictBase | str | Path,
     out_dir: str | Path,
     n_plot_trials: int = 3,
+    split: str = "test",
 ) -> dict:
     """Score checkpoints on their held-out trials; write ``metrics.json``, ``report.md``, plots.
 
-    Either path may be ``None`` (F o G needs both). Returns the metrics dict.
+    Either path may be ``None`` (F o G needs both). ``split`` is ``"test"`` (the held-out
+    report) or ``"val"`` (model selection). Returns the metrics dict.
     """
     if estimator_path is None and predictor_path is None:
         raise ValueError("evaluate needs an estimator and/or a predictor checkpoint")
+    if split not in EVAL_SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {EVAL_SPLITS}")
     if not isinstance(dataset, TensorDictBase):
         dataset = load_dataset(dataset)
     fingerprint = dataset_fingerprint(dataset)
     out_dir = Path(out_dir)
     (out_dir / "plots").mkdir(parents=True, exist_ok=True)
-    results: dict = {"dataset_fingerprint": fingerprint, "n_test_trials": {}, "targets": {}}
+    results: dict = {
+        "dataset_fingerprint": fingerprint,
+        "split": split,
+        "n_test_trials": {},
+        "targets": {},
+    }
     plots: list[str] = []
     models, tests = {}, {}
     for kind, path in (("estimator", estimator_path), ("predictor", predictor_path)):
@@ -285,35 +297,35 @@ def evaluate(
                 f"not on this dataset ({fingerprint}): its held-out split is unknown"
             )
         splits = split_trials(dataset, **payload["recipe"]["split"])
-        if len(splits["test"]) == 0:
-            raise ValueError(f"{kind} recipe has split.test_fraction = 0: no held-out trials")
+        if len(splits[split]) == 0:
+            raise ValueError(
+                f"{kind} recipe has split.{split}_fraction = 0: no {split} trials to score"
+            )
         models[kind] = module_from_payload(payload, kind).eval()
         tests[kind] = splits
-        results["n_test_trials"][kind] = len(splits["test"])
+        results["n_test_trials"][kind] = len(splits[split])
 
     if "estimator" in models:
         splits = tests["estimator"]
-        test = dataset[splits["test"]]
+        test = dataset[splits[split]]
         scores, maps = estimator_metrics(models["estimator"], dataset[splits["train"]], test)
         results["estimator"] = scores
         results["targets"]["estimator_total_force_mae"] = _target(
             scores["model"]["total_force_mae_n"], scores["ridge"]["total_force_mae_n"], "ridge"
         )
-        plots += _plot_force_maps(test[FORCE_MAP], maps, splits["test"], out_dir, n_plot_trials)
+        plots += _plot_force_maps(test[FORCE_MAP], maps, splits[split], out_dir, n_plot_trials)
     if "predictor" in models:
         splits = tests["predictor"]
-        test = dataset[splits["test"]]
+        test = dataset[splits[split]]
         scores, pred = predictor_metrics(models["predictor"], test)
         results["predictor"] = scores
         results["targets"]["predictor_force_rmse_0.2s"] = _target(
             scores["model"]["force"]["0.2s"], scores["persistence"]["force"]["0.2s"], "persistence"
         )
-        plots += _plot_gripper_force(
-            test[MEASUREMENT], pred, splits["test"], out_dir, n_plot_trials
-        )
+        plots += _plot_gripper_force(test[MEASUREMENT], pred, splits[split], out_dir, n_plot_trials)
     if len(models) == 2:
-        both = tests["estimator"]["test"][
-            torch.isin(tests["estimator"]["test"], tests["predictor"]["test"])
+        both = tests["estimator"][split][
+            torch.isin(tests["estimator"][split], tests["predictor"][split])
         ]
         results["n_test_trials"]["composed"] = len(both)
         if len(both):
@@ -396,9 +408,10 @@ def _fmt(value: float | None) -> str:
 
 
 def _markdown(results: dict, plots: list[str]) -> str:
-    lines = ["# Held-out model metrics", "", f"Dataset: `{results['dataset_fingerprint']}`  "]
+    title = "Held-out model metrics" if results["split"] == "test" else "Validation metrics"
+    lines = [f"# {title}", "", f"Dataset: `{results['dataset_fingerprint']}`  "]
     lines.append(
-        "Held-out trials: "
+        f"{results['split']} trials: "
         + ", ".join(f"{k} {v}" for k, v in results["n_test_trials"].items())
         + "\n"
     )

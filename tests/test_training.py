@@ -284,6 +284,21 @@ def test_checkpoints_carry_recipe_and_fingerprint(trained, dataset):
         evaluate(estimator, None, make_dataset(n_trials=20, seed=5), estimator.parent / "x")
 
 
+def test_validation_split_report_scores_other_trials_than_the_test_report(trained, dataset):
+    """Model selection reads the val trials; the test report stays untouched until the end."""
+    _, predictor, out = trained
+    splits = split_trials(dataset, **read_checkpoint(predictor)["recipe"]["split"])
+    assert not set(splits["val"].tolist()) & set(splits["test"].tolist())
+    val = evaluate(None, predictor, dataset, out / "val", n_plot_trials=1, split="val")
+    test = evaluate(None, predictor, dataset, out / "test", n_plot_trials=1)
+    assert (val["split"], test["split"]) == ("val", "test")
+    assert val["n_test_trials"]["predictor"] == len(splits["val"])
+    assert val["predictor"]["model"]["force"]["0.2s"] != test["predictor"]["model"]["force"]["0.2s"]
+    assert (out / "val" / "report.md").read_text().startswith("# Validation metrics")
+    with pytest.raises(ValueError, match="unknown split 'train'"):
+        evaluate(None, predictor, dataset, out / "x", split="train")
+
+
 # --- resuming, logging, recipes ------------------------------------------------------------
 def _weights(path: Path) -> dict:
     return torch.load(path, weights_only=True)["state_dict"]
