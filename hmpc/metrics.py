@@ -32,6 +32,7 @@ Example:
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
 import torch
@@ -48,6 +49,7 @@ from hmpc.keys import (
     IS_INIT,
     MEASUREMENT,
     PREDICTED_MEASUREMENTS,
+    VALID,
 )
 from hmpc.modules import (
     ForceMapEstimator,
@@ -69,6 +71,7 @@ __all__ = [
     "RidgeRegression",
     "composed_metrics",
     "estimator_metrics",
+    "checkpoint_splits",
     "evaluate",
     "predictor_metrics",
     "run_estimator",
@@ -257,6 +260,40 @@ def composed_metrics(
 
 
 # --- the report ----------------------------------------------------------------------------
+def checkpoint_splits(
+    payload: dict, dataset: TensorDictBase, fingerprint: str | None = None
+) -> tuple[dict[str, torch.Tensor], int]:
+    """The train / val / test trials of ``dataset`` as the checkpoint ``payload`` saw them.
+
+    A checkpoint trained on this very dataset gets its recipe's split. One trained on the
+    first N trials of it (a collection resumed to more trials reproduces the first N exactly,
+    same seeds) gets its recipe's split of those N, and every valid trial after them joins its
+    test split: it never saw them. Any other dataset is an error (its held-out trials are
+    unknown). Returns the splits (dataset indices) and N.
+    """
+    trained_on = payload["dataset_fingerprint"]
+    fingerprint = fingerprint or dataset_fingerprint(dataset)
+    n_total = dataset.batch_size[0]
+    n = n_total
+    if trained_on != fingerprint:
+        match = re.fullmatch(r"blake2b:[0-9a-f]+:N=(\d+),T=(\d+)", trained_on)
+        n = int(match.group(1)) if match else n_total
+        if not (
+            match
+            and n < n_total
+            and int(match.group(2)) == dataset[MEASUREMENT].shape[1]
+            and dataset_fingerprint(dataset[:n]) == trained_on
+        ):
+            raise ValueError(
+                f"{payload['kind']} checkpoint was trained on {trained_on}, not on this dataset "
+                f"({fingerprint}) nor on its first trials: its held-out split is unknown"
+            )
+    splits = split_trials(dataset[:n], **payload["recipe"]["split"])
+    later = n + dataset[VALID][n:].nonzero().squeeze(1)
+    splits["test"] = torch.cat([splits["test"], later])
+    return splits, n
+
+
 def evaluate(
     estimator_path: str | Path | None,
     predictor_path: str | Path | None,
@@ -282,6 +319,8 @@ def evaluate(
     results: dict = {
         "dataset_fingerprint": fingerprint,
         "split": split,
+        "dataset_trials": dataset.batch_size[0],
+        "trained_on_trials": {},
         "n_test_trials": {},
         "targets": {},
     }
@@ -291,12 +330,9 @@ def evaluate(
         if path is None:
             continue
         payload = read_checkpoint(path)
-        if payload["dataset_fingerprint"] != fingerprint:
-            raise ValueError(
-                f"{kind} checkpoint {path} was trained on {payload['dataset_fingerprint']}, "
-                f"not on this dataset ({fingerprint}): its held-out split is unknown"
-            )
-        splits = split_trials(dataset, **payload["recipe"]["split"])
+        splits, results["trained_on_trials"][kind] = checkpoint_splits(
+            payload, dataset, fingerprint
+        )
         if len(splits[split]) == 0:
             raise ValueError(
                 f"{kind} recipe has split.{split}_fraction = 0: no {split} trials to score"
@@ -410,6 +446,13 @@ def _fmt(value: float | None) -> str:
 def _markdown(results: dict, plots: list[str]) -> str:
     title = "Held-out model metrics" if results["split"] == "test" else "Validation metrics"
     lines = [f"# {title}", "", f"Dataset: `{results['dataset_fingerprint']}`  "]
+    n_total = results["dataset_trials"]
+    for kind, n in results["trained_on_trials"].items():
+        if n < n_total:
+            lines.append(
+                f"{kind} was trained on the first {n} of these {n_total} trials; the "
+                f"{n_total - n} after them are among its test trials.  "
+            )
     lines.append(
         f"{results['split']} trials: "
         + ", ".join(f"{k} {v}" for k, v in results["n_test_trials"].items())

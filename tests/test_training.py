@@ -19,7 +19,7 @@ from hmpc.keys import (
     STEPS_PER_DECISION,
     VALID,
 )
-from hmpc.metrics import RidgeRegression, evaluate, run_predictor
+from hmpc.metrics import RidgeRegression, checkpoint_splits, evaluate, run_predictor
 from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
 from hmpc.training import (
     TARGET_MEASUREMENTS,
@@ -297,6 +297,31 @@ def test_validation_split_report_scores_other_trials_than_the_test_report(traine
     assert (out / "val" / "report.md").read_text().startswith("# Validation metrics")
     with pytest.raises(ValueError, match="unknown split 'train'"):
         evaluate(None, predictor, dataset, out / "x", split="train")
+
+
+def test_a_model_trained_on_the_first_trials_is_tested_on_the_ones_added_after(dataset, tmp_path):
+    """A resumed collection grows the dataset; a checkpoint of its first trials stays scorable."""
+    prefix, added = 80, dataset[80:][VALID].sum().item()
+    config = {"model": TINY, "log": QUIET, "train": {"max_epochs": 1}}
+    path = train_estimator(config, dataset[:prefix], tmp_path / "est")
+    payload = read_checkpoint(path)
+    own = split_trials(dataset[:prefix], **payload["recipe"]["split"])
+    splits, n = checkpoint_splits(payload, dataset)
+    assert n == prefix and torch.equal(splits["train"], own["train"])
+    assert torch.equal(splits["test"][: len(own["test"])], own["test"])
+    assert len(splits["test"]) == len(own["test"]) + added and splits["test"].max() >= prefix
+    results = evaluate(path, None, dataset, tmp_path / "eval", n_plot_trials=1)
+    assert results["trained_on_trials"]["estimator"] == prefix
+    assert results["n_test_trials"]["estimator"] == len(splits["test"])
+    assert (
+        "trained on the first 80 of these 96 trials"
+        in (tmp_path / "eval" / "report.md").read_text()
+    )
+    # A dataset whose first trials differ is not an extension.
+    changed = dataset.clone()
+    changed[MEASUREMENT][3, 5, 0] += 1e-3
+    with pytest.raises(ValueError, match="nor on its first trials"):
+        checkpoint_splits(payload, changed)
 
 
 # --- resuming, logging, recipes ------------------------------------------------------------
