@@ -18,7 +18,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-import yaml
+from hmpc.recipe_yaml import parse_yaml
 
 
 def parse_overrides(items: list[str]) -> dict[str, Any]:
@@ -27,7 +27,7 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise SystemExit(f"--set expects key=value, got {item!r}")
-        out[key] = yaml.safe_load(value)
+        out[key] = parse_yaml(value)
     return out
 
 
@@ -52,7 +52,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     p = Path(path)
     if not p.is_file():
         raise SystemExit(f"recipe not found: {p}")
-    return yaml.safe_load(p.read_text()) or {}
+    return parse_yaml(p.read_text()) or {}
 
 
 def main(argv: list[str] | None = None) -> int:

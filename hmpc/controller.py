@@ -27,7 +27,6 @@ from enum import IntEnum
 from pathlib import Path
 
 import torch
-import yaml
 from tensordict import TensorDict
 from torch import nn
 from torchrl.modules.planners import MPCPlannerBase
@@ -45,6 +44,7 @@ from hmpc.keys import (
 )
 from hmpc.model_env import HapticModelEnv, action_spec
 from hmpc.planner import Plan, build_planner, chains_decisions, plan_decision
+from hmpc.recipe_yaml import parse_yaml
 
 _RECIPE_SECTIONS = ("planner", "horizon_steps", "replan_every", "cost", "candidates", "safety")
 
@@ -55,7 +55,7 @@ def load_recipe(recipe: Mapping | str | Path) -> dict:
         path = Path(recipe)
         if not path.is_file():
             raise FileNotFoundError(f"no MPC recipe at {path}")
-        recipe = yaml.safe_load(path.read_text())
+        recipe = parse_yaml(path.read_text())
     if not isinstance(recipe, Mapping):
         raise ValueError(f"an MPC recipe must be a mapping, got {type(recipe).__name__}")
     missing = [key for key in _RECIPE_SECTIONS if key not in recipe]

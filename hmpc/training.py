@@ -52,7 +52,6 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import torch
-import yaml
 from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 from tqdm.auto import tqdm
@@ -81,6 +80,7 @@ from hmpc.modules import (
     module_from_payload,
     save_checkpoint,
 )
+from hmpc.recipe_yaml import parse_yaml
 
 __all__ = [
     "TARGET_FORCE_MAP",
@@ -215,7 +215,7 @@ def _check_values(c: dict) -> None:
 
 def load_recipe(recipe_path: str | Path, overrides: Mapping | None = None) -> dict:
     """Read a YAML recipe and apply ``overrides`` (nested dicts or dotted keys)."""
-    recipe = yaml.safe_load(Path(recipe_path).read_text()) or {}
+    recipe = parse_yaml(Path(recipe_path).read_text()) or {}
     if not isinstance(recipe, dict):
         raise ValueError(f"recipe {recipe_path} must be a mapping")
     for key, value in (overrides or {}).items():

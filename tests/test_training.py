@@ -11,6 +11,7 @@ import yaml
 from synthetic_dressing import make_dataset
 from tensordict import TensorDict
 
+from hmpc.cli import parse_overrides
 from hmpc.keys import (
     ACTION,
     FORCE_MAP,
@@ -120,6 +121,16 @@ def test_recipe_overrides_and_unknown_override(tmp_path):
     assert recipe["log"]["progress"] is False
     with pytest.raises(ValueError, match="unknown config key 'train.max_epoch'"):
         train_from_recipe(RECIPES / "train_estimator.yaml", {"train.max_epoch": 2})
+
+
+def test_exponent_only_numbers_are_floats_in_recipes_and_overrides(tmp_path):
+    """PyYAML (YAML 1.1) reads ``1e-4`` as a string; recipes and ``--set`` read it as a float."""
+    path = tmp_path / "recipe.yaml"
+    path.write_text("kind: predictor\noptim:\n  lr: 1e-4\nlog:\n  exp_name: run1e5\n")
+    recipe = load_recipe(path, parse_overrides(["optim.weight_decay=1E-6"]))
+    assert recipe["optim"]["lr"] == 1e-4 and recipe["optim"]["weight_decay"] == 1e-6
+    assert recipe["log"]["exp_name"] == "run1e5"
+    assert isinstance(recipe["optim"]["lr"], float)
 
 
 # --- datasets ------------------------------------------------------------------------------
