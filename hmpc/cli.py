@@ -7,6 +7,7 @@ value) and an unknown key is an error.
     hmpc train recipes/train_estimator.yaml [--set train.max_epochs=5]
     hmpc evaluate --estimator E.pt --predictor P.pt --dataset data/dressing --out outputs/metrics
     hmpc evaluate --predictor P.pt --dataset data/dressing --split val   # model selection
+    hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
     hmpc demo [recipes/demo.yaml]
 """
 
@@ -77,6 +78,23 @@ def main(argv: list[str] | None = None) -> int:
         choices=("test", "val"),  # hmpc.metrics.EVAL_SPLITS, without importing torch here
         help="test: the held-out report; val: compare candidate models without reading test",
     )
+    dq = sub.add_parser(
+        "decisions", help="regret of F o G pairs' choices against the oracle, same states"
+    )
+    dq.add_argument(
+        "--model",
+        action="append",
+        required=True,
+        metavar="NAME=ESTIMATOR.pt,PREDICTOR.pt",
+        help="a pair to score (repeat for several)",
+    )
+    dq.add_argument("--driver", required=True, help="the NAME whose controller moves the envs")
+    dq.add_argument("--recipe", default="recipes/mpc.yaml")
+    dq.add_argument("--scenario", default="full_arm")
+    dq.add_argument("--trials", type=int, default=8)
+    dq.add_argument("--max-steps", type=int, default=1500)
+    dq.add_argument("--seed", type=int, default=0)
+    dq.add_argument("--out", default="outputs/decisions.json")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -96,6 +114,23 @@ def main(argv: list[str] | None = None) -> int:
             args.estimator, args.predictor, load_dataset(args.dataset), args.out, split=args.split
         )
         print(json.dumps(results.get("targets", results), indent=1))
+    elif args.command == "decisions":
+        from hmpc.controller import load_model
+        from hmpc.decisions import score_decisions
+
+        models = {}
+        for item in args.model:
+            name, sep, paths = item.partition("=")
+            estimator, comma, predictor = paths.partition(",")
+            if not (sep and comma and name):
+                raise SystemExit(f"--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt, got {item!r}")
+            models[name] = load_model({"estimator": estimator, "predictor": predictor})
+        report = score_decisions(
+            args.recipe, models, args.driver, args.scenario, args.trials, args.max_steps, args.seed
+        )
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=1))
+        print(json.dumps(report, indent=1))
     elif args.command == "demo":
         from hmpc.demo import run_demo
 

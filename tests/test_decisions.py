@@ -1,0 +1,40 @@
+"""Decision regret against the oracle, on the driver's trajectory."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from hmpc.decisions import score_decisions
+from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
+
+RECIPE = Path(__file__).parents[1] / "recipes" / "mpc.yaml"
+
+
+def _model(seed: int) -> HapticModel:
+    torch.manual_seed(seed)
+    return HapticModel(ForceMapEstimator(), MeasurementPredictor()).eval()
+
+
+def test_regret_is_scored_on_the_drivers_states_for_every_model():
+    a = _model(0)
+    # "a_again" follows a's trajectory in shadow: it must make exactly the driver's choices.
+    models = {"a": a, "a_again": a, "b": _model(1)}
+    report = score_decisions(RECIPE, models, driver="a", trials=2, max_steps=60)
+    assert report["a_again"] == report["a"]
+    assert report["driver"] == "a" and 0.0 <= report["driver_success"] <= 1.0
+    for name in models:
+        rows = report[name]
+        # 60 steps at one decision per 20: 3 decisions in each of 2 trials, all in contact-free
+        # or light-contact bins at the start of a trial.
+        assert rows["all"]["decisions"] == 6
+        assert sum(r["decisions"] for k, r in rows.items() if k != "all") == 6
+        for r in rows.values():
+            # The oracle's best candidate is the minimum true J: no choice beats it.
+            assert r["mean_regret"] is None or r["mean_regret"] >= -1e-4
+            assert 0.0 <= r["oracle_agreement"] <= 1.0
+            assert 0 <= r["chose_failing"] <= r["decisions"]
+    with pytest.raises(ValueError, match="driver 'c' is not one of the models"):
+        score_decisions(RECIPE, models, driver="c", trials=1, max_steps=1)
