@@ -21,7 +21,6 @@ Example:
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -70,8 +69,7 @@ def score_decisions(
     """
     if driver not in models:
         raise ValueError(f"driver {driver!r} is not one of the models {sorted(models)}")
-    recipe = copy.deepcopy(load_recipe(recipe))
-    horizon = int(recipe["horizon_steps"])
+    recipe = load_recipe(recipe)
     controllers = {
         name: HapticMPCController.from_recipe(recipe, model=model, batch_size=trials)
         for name, model in models.items()
@@ -82,7 +80,7 @@ def score_decisions(
         trials,
         CandidateSet.from_config(recipe["candidates"]),
         HapticCost.from_config(recipe["cost"]),
-        horizon,
+        int(recipe["horizon_steps"]),
     )
     drive = controllers[driver]
     states = {name: c.env.model.initial_state(trials) for name, c in controllers.items()}
@@ -92,13 +90,14 @@ def score_decisions(
     done = torch.zeros(trials, dtype=torch.bool)
     success = torch.zeros(trials, dtype=torch.bool)
     with torch.inference_mode():
-        for t in range(max_steps):
+        for _ in range(max_steps):
             x = td[keys.MEASUREMENT]
             for name, c in controllers.items():
                 if name != driver:
                     _, states[name] = c.env.model.estimate(x, states[name])
+            decided = drive.decisions
             action = drive.step(x).clone()
-            if t % drive.replan_every == 0:
+            if drive.decisions > decided:  # the driver replanned at this step
                 truth = oracle.plan_from_state(env.get_state(), list(env.participants))
                 executed = drive.last_plan.index
                 force = td[keys.FORCE_MAP].abs().sum(-1)

@@ -32,7 +32,6 @@ Example:
 from __future__ import annotations
 
 import json
-import re
 from pathlib import Path
 
 import torch
@@ -62,6 +61,7 @@ from hmpc.training import (
     TARGET_MEASUREMENTS,
     dataset_fingerprint,
     decision_steps,
+    fingerprint_size,
     load_dataset,
     split_trials,
 )
@@ -69,9 +69,9 @@ from hmpc.training import (
 __all__ = [
     "HORIZONS_S",
     "RidgeRegression",
+    "checkpoint_splits",
     "composed_metrics",
     "estimator_metrics",
-    "checkpoint_splits",
     "evaluate",
     "predictor_metrics",
     "run_estimator",
@@ -273,21 +273,20 @@ def checkpoint_splits(
     """
     trained_on = payload["dataset_fingerprint"]
     fingerprint = fingerprint or dataset_fingerprint(dataset)
-    n_total = dataset.batch_size[0]
-    n = n_total
+    n = dataset.batch_size[0]
     if trained_on != fingerprint:
-        match = re.fullmatch(r"blake2b:[0-9a-f]+:N=(\d+),T=(\d+)", trained_on)
-        n = int(match.group(1)) if match else n_total
+        size = fingerprint_size(trained_on)
         if not (
-            match
-            and n < n_total
-            and int(match.group(2)) == dataset[MEASUREMENT].shape[1]
-            and dataset_fingerprint(dataset[:n]) == trained_on
+            size is not None
+            and size[0] < n
+            and size[1] == dataset[MEASUREMENT].shape[1]
+            and dataset_fingerprint(dataset[: size[0]]) == trained_on
         ):
             raise ValueError(
                 f"{payload['kind']} checkpoint was trained on {trained_on}, not on this dataset "
                 f"({fingerprint}) nor on its first trials: its held-out split is unknown"
             )
+        n = size[0]
     splits = split_trials(dataset[:n], **payload["recipe"]["split"])
     later = n + dataset[VALID][n:].nonzero().squeeze(1)
     splits["test"] = torch.cat([splits["test"], later])

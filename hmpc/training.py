@@ -47,6 +47,7 @@ import hashlib
 import json
 import math
 import os
+import re
 import time
 from collections.abc import Mapping
 from pathlib import Path
@@ -326,6 +327,12 @@ def dataset_fingerprint(dataset: TensorDictBase) -> str:
         digest.update(tensor.view(-1).view(torch.uint8).numpy())
     n, t = dataset[MEASUREMENT].shape[:2]
     return f"blake2b:{digest.hexdigest()}:N={n},T={t}"
+
+
+def fingerprint_size(fingerprint: str) -> tuple[int, int] | None:
+    """(trials N, steps T) of a :func:`dataset_fingerprint`, or None if it is not one."""
+    match = re.fullmatch(r"blake2b:[0-9a-f]+:N=(\d+),T=(\d+)", fingerprint)
+    return (int(match.group(1)), int(match.group(2))) if match else None
 
 
 def split_trials(

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
 import torch
 
+from hmpc.cli import main
 from hmpc.decisions import score_decisions
 from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
 
@@ -38,3 +40,17 @@ def test_regret_is_scored_on_the_drivers_states_for_every_model():
             assert 0 <= r["chose_failing"] <= r["decisions"]
     with pytest.raises(ValueError, match="driver 'c' is not one of the models"):
         score_decisions(RECIPE, models, driver="c", trials=1, max_steps=1)
+
+
+def test_decisions_command_scores_the_shipped_pair_and_rejects_a_bad_model_flag(
+    tmp_path, monkeypatch
+):
+    pair = "shipped=checkpoints/estimator.pt,checkpoints/predictor.pt"
+    monkeypatch.chdir(Path(__file__).parents[1])
+    out = tmp_path / "decisions.json"
+    args = ["decisions", "--model", pair, "--driver", "shipped", "--trials", "1"]
+    assert main([*args, "--max-steps", "20", "--out", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["driver"] == "shipped" and report["shipped"]["all"]["decisions"] == 1
+    with pytest.raises(SystemExit, match="--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt"):
+        main(["decisions", "--model", "shipped", "--driver", "shipped"])
