@@ -124,6 +124,8 @@ def main(argv: list[str] | None = None) -> int:
             estimator, comma, predictor = paths.partition(",")
             if not (sep and comma and name):
                 raise SystemExit(f"--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt, got {item!r}")
+            if name in models:
+                raise SystemExit(f"--model {name!r} is given twice")
             models[name] = load_model({"estimator": estimator, "predictor": predictor})
         report = score_decisions(
             args.recipe, models, args.driver, args.scenario, args.trials, args.max_steps, args.seed

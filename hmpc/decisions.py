@@ -69,6 +69,8 @@ def score_decisions(
     """
     if driver not in models:
         raise ValueError(f"driver {driver!r} is not one of the models {sorted(models)}")
+    if trials < 1 or max_steps < 1:
+        raise ValueError(f"trials and max_steps must be >= 1, got {trials} and {max_steps}")
     recipe = load_recipe(recipe)
     controllers = {
         name: HapticMPCController.from_recipe(recipe, model=model, batch_size=trials)
@@ -84,6 +86,7 @@ def score_decisions(
     )
     drive = controllers[driver]
     states = {name: c.env.model.initial_state(trials) for name, c in controllers.items()}
+    edges = torch.tensor(FORCE_BINS_N)
     n_bins = len(FORCE_BINS_N) + 1  # the bins and "all"
     sums = {name: torch.zeros(n_bins, 4) for name in models}  # n, regret, agree, failing
     td = env.reset()
@@ -101,7 +104,7 @@ def score_decisions(
                 truth = oracle.plan_from_state(env.get_state(), list(env.participants))
                 executed = drive.last_plan.index
                 force = td[keys.FORCE_MAP].abs().sum(-1)
-                bins = torch.bucketize(force, torch.tensor(FORCE_BINS_N))
+                bins = torch.bucketize(force, edges)
                 valid_cost = truth.costs.masked_fill(truth.failed, torch.inf)
                 best = valid_cost.min(-1).values
                 # Decisions where every candidate fails have no regret to measure.

@@ -40,6 +40,8 @@ def test_regret_is_scored_on_the_drivers_states_for_every_model():
             assert 0 <= r["chose_failing"] <= r["decisions"]
     with pytest.raises(ValueError, match="driver 'c' is not one of the models"):
         score_decisions(RECIPE, models, driver="c", trials=1, max_steps=1)
+    with pytest.raises(ValueError, match="trials and max_steps must be >= 1, got 0 and 5"):
+        score_decisions(RECIPE, models, driver="a", trials=0, max_steps=5)
 
 
 def test_decisions_command_scores_the_shipped_pair_and_rejects_a_bad_model_flag(
@@ -54,3 +56,5 @@ def test_decisions_command_scores_the_shipped_pair_and_rejects_a_bad_model_flag(
     assert report["driver"] == "shipped" and report["shipped"]["all"]["decisions"] == 1
     with pytest.raises(SystemExit, match="--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt"):
         main(["decisions", "--model", "shipped", "--driver", "shipped"])
+    with pytest.raises(SystemExit, match="--model 'shipped' is given twice"):
+        main(["decisions", "--model", pair, "--model", pair, "--driver", "shipped"])
