@@ -7,7 +7,13 @@ upper arm horizontal, fist closed.
 
 The arm is a chain of spheres and capsules (a sphere is a capsule whose two ends coincide)::
 
-    fist (sphere) - wrist capsule - forearm capsule - elbow (sphere) - upper arm capsule - shoulder
+    fist (upright capsule) - wrist capsule - forearm capsule - elbow (sphere) - upper arm capsule
+    - shoulder (sphere)
+
+The fist is an upright capsule (axis along Z, ``fist_half_height`` each side of its centre), not
+a sphere: a closed fist's knuckles make a flat front over its whole height, and a hem that meets
+it is held there. On a sphere friction holds a hem only within atan(mu) of the equator (+-27 deg
+for mu = 0.5, a +-2 cm band), so a stiff sleeve's seam slid over or under it instead of catching.
 
 Taxels (37) sit on that surface and are derived from the anthropometry:
 
@@ -57,8 +63,15 @@ class Anthropometry:
     forearm_length: float = 0.31  # fist centre -> elbow centre
     upper_arm_length: float = 0.32  # elbow centre -> shoulder centre
     fist_center: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    # Half the straight part of the fist's upright capsule: a fist 2 * (fist_radius + 0.015),
+    # ~12 cm, from the little finger to the thumb. Not sampled (not in ANTHROPOMETRY_RANGES).
+    fist_half_height: float = 0.015
 
     def __post_init__(self) -> None:
+        if not (math.isfinite(self.fist_half_height) and self.fist_half_height >= 0):
+            raise ValueError(
+                f"Anthropometry.fist_half_height must be >= 0, got {self.fist_half_height}"
+            )
         for name in ANTHROPOMETRY_RANGES:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -97,8 +110,9 @@ class Anthropometry:
     def capsules(self) -> list[tuple[str, str, torch.Tensor, torch.Tensor, float]]:
         """(name, part, end a, end b, radius) of every collider, fist first."""
         j = self.joints()
+        up = torch.tensor([0.0, 0.0, self.fist_half_height], dtype=torch.float64)
         return [
-            ("fist", "fist", j["fist"], j["fist"], self.fist_radius),
+            ("fist", "fist", j["fist"] - up, j["fist"] + up, self.fist_radius),
             ("wrist", "forearm", j["fist"], j["mid_forearm"], self.wrist_radius),
             ("forearm", "forearm", j["mid_forearm"], j["elbow"], self.forearm_radius),
             ("elbow", "forearm", j["elbow"], j["elbow"], self.elbow_radius),

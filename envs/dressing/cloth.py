@@ -1,45 +1,49 @@
-"""Batched XPBD cloth solver in PyTorch, coupled to capsule colliders and a kinematic grasp.
+"""Batched XPBD cloth solver coupled to capsule colliders and a kinematic grasp.
 
 The solver knows nothing about SAPIEN: colliders arrive as capsule tensors (a sphere is a capsule
 with equal ends) and the grasp as target positions for the pinched vertices.
 
-Method (Macklin et al. 2016, 2019): many small substeps with one Gauss-Seidel sweep each, the
-sweep graph-coloured so that each colour is one vectorised projection. Forces are honest XPBD
-forces: a constraint's force is ``lambda / h^2``, and a collision's force on the arm is
-``m * dx / h^2`` for the displacement it applied. This gives exact static force balance (at rest,
-gripper force + arm contact force = garment weight) whatever the iteration count.
+Method (Macklin et al. 2016, 2019, "small steps"): many short substeps with one Gauss-Seidel
+sweep each over the garment's springs (`garment.SleeveMesh.springs`), graph-coloured so that
+each colour is one vectorised pass, then the collision pass. Each spring has the compliance
+``1 / k`` of the fabric's measured stiffness (`garment.spring_stiffness`), so stretch, shear and
+bending are material parameters, not iteration artefacts: with 2e4 N/m woven fabric and 80
+substeps of 0.125 ms a hooked seam carries 10 N at a few per cent of strain (measured on the
+hook tests in tests/test_cloth.py), where 20 substeps left 25 %.
 
-Pinched vertices are kinematic (inverse mass 0): the force the garment exerts on the gripper is
-the sum of the reactions of every constraint that touches them, plus their own weight.
+Forces are honest XPBD forces and keep Newton's third law exactly: a constraint's force is
+``lambda * grad C / h^2``, so the garment's pull on the gripper is the sum of the reactions on the
+pinched vertices (plus their weight), and the cloth's push on the arm is ``m dx / h^2`` of the
+collision pass. At rest gripper and arm forces add up to the garment's weight, and loaded on a
+rod the rod carries what the gripper pulls (tests).
 
-Layout: cloth state is vertex-major, ``(V, B, 3)``, at the API. Inside a step the solver works
-component-major, ``(3, V, B)``: every vertex op is a contiguous run over the B envs, and lengths
-and dot products are plain arithmetic on the three component planes, which ``torch.compile``
-fuses into one vectorised loop per phase (reducing over a trailing dim of 3 is several times
-slower, compiled or eager).
+Per-env materials: every env has its own spring compliances, rest lengths, masses, friction and
+damping (`ClothSolver.set_garments`), so a batch can hold a system-identification population.
 
-A colour is projected per vertex rather than per constraint: each vertex reads its partner in
-the colour (a gather), computes the constraint's ``lambda * n`` from its own side and moves by
-its own inverse mass. Both ends compute the same update with opposite sign, so this is the same
-Gauss-Seidel sweep without a scatter, and since almost every vertex is in every colour the
-duplicated length costs little.
+Backends. ``native`` (the CPU default) runs the whole substep in C (`cloth_kernels.c`, built
+once per machine by `native.py`): with the envs as the innermost, contiguous dimension every
+loop vectorises, and nothing compiles per batch size. ``torch`` runs the same substep in torch
+operations on any device; it is the reference the native one is tested against.
 
-``SolverConfig.compile`` (the default) compiles one substep, and the end-of-step outputs, with
-inductor (C++ on CPU, so it needs a C++ compiler) the first time a shape is seen, about 30 s on
-two cores, and raises if that fails; ``compile=False`` runs the same functions eagerly.
+Layout: at the API cloth state is vertex-major ``(V, B, 3)`` in mesh order. Inside a step the
+vertices are in grid order (`SleeveMesh.grid`: row r, column j) as ``(V, 3, B)``.
 """
 
 from __future__ import annotations
 
-import types
-from collections.abc import Callable, Sequence
-from contextlib import nullcontext
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import NamedTuple
 
 import torch
 
-from hmpc.envs.dressing.garment import SleeveMesh
+from hmpc.envs.dressing import native
+from hmpc.envs.dressing.garment import (
+    SPRING_GRID,
+    GarmentConfig,
+    SleeveMesh,
+    build_sleeve,
+    spring_stiffness,
+)
 
 Vec3 = tuple[torch.Tensor, torch.Tensor, torch.Tensor]  # x, y, z components of one field
 _XYZ = range(3)
@@ -47,23 +51,26 @@ _XYZ = range(3)
 
 @dataclass(frozen=True)
 class SolverConfig:
-    substeps: int = 20  # per 10 ms control step
-    iterations: int = 1  # Gauss-Seidel sweeps per substep
-    damping: float = 1.0  # 1/s, air drag on every vertex
+    substeps: int = 80  # per 10 ms control step, one Gauss-Seidel sweep each
     contact_thickness: float = 0.004  # m kept between cloth vertices and skin
     gravity: float = 9.81
     # m/s: above this a vertex has diverged. Contact projection alone can move a vertex a few mm
-    # in one 0.5 ms substep (6 m/s spikes that settle the next step, seen in stretched catches);
-    # a blow-up runs far past 20 m/s within a step or two.
+    # in one substep; a blow-up runs far past 20 m/s within a step or two.
     max_speed: float = 20.0
     max_penetration: float = 0.02  # m: deeper than this inside the arm has diverged
-    compile: bool = True  # torch.compile the substep (see the module doc); raises on failure
+    # "native": the C substep (CPU, float32); "torch": the same substep in torch operations (any
+    # device; the reference); "auto": native on the CPU, torch elsewhere.
+    backend: str = "auto"
 
     def __post_init__(self) -> None:
-        if self.substeps < 1 or self.iterations < 1:
-            raise ValueError("SolverConfig.substeps and iterations must be >= 1")
+        if self.substeps < 1:
+            raise ValueError(f"SolverConfig.substeps must be >= 1, got {self.substeps}")
         if not self.contact_thickness >= 0:
             raise ValueError("SolverConfig.contact_thickness must be >= 0")
+        if self.backend not in ("auto", "native", "torch"):
+            raise ValueError(
+                f"SolverConfig.backend must be 'auto', 'native' or 'torch', got {self.backend!r}"
+            )
 
 
 def _dot(a: Sequence[torch.Tensor], b: Sequence[torch.Tensor]) -> torch.Tensor:
@@ -132,146 +139,80 @@ class StepResult:
     diverged: torch.Tensor  # (B,) bool
 
 
-class _Sweep(NamedTuple):
-    """The coloured constraints seen from each vertex; colour k of K, vertex v of V.
-
-    A vertex that no constraint of colour k touches is its own partner with rest 0, weight 0
-    and denominator 1, so that its update is exactly zero. The ``grasp_*`` fields are the same
-    rows for the G pinched vertices, from which the gripper's reaction is computed.
-    """
-
-    partner: torch.Tensor  # (K, V) long: the other end of v's constraint in colour k
-    coef: torch.Tensor  # (3, K, V, 1): rest length, w_a + w_b + compliance / h^2, own weight
-    grasp_partner: torch.Tensor  # (K, G) long
-    grasp_coef: torch.Tensor  # (3, K, G, 1): rest, denominator, 1 where g is an end in colour k
-    touches_grasp: tuple[bool, ...]  # (K,) whether colour k reacts on the gripper at all
 
 
-def _substep(
+def _colours(R: int, n: int) -> list[tuple[int, int, torch.Tensor]]:
+    """Every colour of the sweep, in sweep order: (block, colour, first ends (m,) in grid
+    positions); a block of `SPRING_GRID` splits in two colours that share no vertex (the rule
+    of cloth_kernels.c: by (j / dj) % 2 along a ring, by (r / dr) % 2 across rows)."""
+    out = []
+    for blk, (_, dr, dj) in enumerate(SPRING_GRID):
+        r, j = torch.meshgrid(torch.arange(R - dr), torch.arange(n), indexing="ij")
+        colour = (j // dj) % 2 if dr == 0 else (r // dr) % 2
+        for c in (0, 1):
+            out.append((blk, c, (r * n + j)[colour == c]))
+    return out
+
+
+def _torch_substep(
+    solver: ClothSolver,
     x: torch.Tensor,
     v: torch.Tensor,
-    contact: torch.Tensor,
-    force: torch.Tensor,
-    torque: torch.Tensor,
-    grasp: torch.Tensor,
-    gripper: torch.Tensor,
-    s: torch.Tensor | float,
-    scalars: torch.Tensor | Sequence[float],
-    fall: torch.Tensor,
-    free: torch.Tensor,
-    grasp_index: torch.Tensor,
-    sweep: _Sweep,
+    target: torch.Tensor,
+    origin: torch.Tensor,
+    h: float,
+    alpha: torch.Tensor,
     capsules: torch.Tensor,
-    iterations: int,
-) -> tuple[torch.Tensor, ...]:
-    """One XPBD substep, a pure function of its inputs so that it compiles as one graph.
-
-    Component-major fields: x, v, contact (3, V, B); force, torque (3, B) accumulators of
-    lambda * n on the gripper; grasp (2, 3, G, B) and gripper (2, 3, B) the pinched targets and
-    the gripper origin at the start and end of the step, ``s`` this substep's end as a fraction
-    of it; scalars h, decay, contact thickness, friction; ``fall`` (3, V, 1) gravity * h on the
-    free vertices; capsules (7, C, B) ends a, b and radius. Returns new x, v, contact (sum of the
-    collision pass's -dx), force, torque. Few, packed arguments keep the per-call cost down.
-    """
-    h, decay, thickness, friction = scalars
-    target = [grasp[0, i] + s * (grasp[1, i] - grasp[0, i]) for i in _XYZ]
-    origin = [gripper[0, i] + s * (gripper[1, i] - gripper[0, i]) for i in _XYZ]
-    x_prev = x.unbind(0)
-    v = [vi * decay + fi for vi, fi in zip(v.unbind(0), fall.unbind(0), strict=True)]
-    x = [(x_prev[i] + v[i] * h).index_copy(0, grasp_index, target[i]) for i in _XYZ]
-    rest, denom, weight = sweep.coef.unbind(0)
-    grasp_rest, grasp_denom, react = sweep.grasp_coef.unbind(0)
-    reaction = [torch.zeros_like(target[0])] * 3  # sum over colours of +lambda * grad_g C
-    for _ in range(iterations):
-        for k, touches in enumerate(sweep.touches_grasp):
-            if touches:
-                # Reaction on each kinematic end g: the same arithmetic as below on the G
-                # pinched rows only (cheaper than gathering them from the full sweep).
-                d = [target[i] - x[i].index_select(0, sweep.grasp_partner[k]) for i in _XYZ]
-                length = _dot(d, d).sqrt().clamp_min(1e-9)
-                f = (grasp_rest[k] - length) / (length * grasp_denom[k])
-                reaction = [reaction[i] + d[i] * f * react[k] for i in _XYZ]
-            d = [x[i] - x[i].index_select(0, sweep.partner[k]) for i in _XYZ]
-            length = _dot(d, d).sqrt().clamp_min(1e-9)
-            # lambda * grad_v C = d * f, with lambda = -C / (w_a + w_b + compliance / h^2)
-            f = (rest[k] - length) / (length * denom[k])
-            x = [x[i] + weight[k] * (d[i] * f) for i in _XYZ]
-    arm = [target[i] - origin[i] for i in _XYZ]  # pinched vertices sit at their targets
-    force = force + torch.stack([r.sum(0) for r in reaction])
-    torque = torque + torch.stack([t.sum(0) for t in _cross(arm, reaction)])
+    contact: torch.Tensor,
+    react: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """`cloth_kernels.c`'s xpbd_substep in torch operations; the same arguments and updates."""
+    cfg = solver.cfg
+    free, w = solver._free_mask, solver._w
+    x_prev = x.clone()
+    v = v * torch.exp(-solver.damping * h)
+    v[:, 2] -= cfg.gravity * h
+    x = torch.where(free, x + v * h, target)
+    for (a, q, e, sign_a, sign_q) in solver._sweep:
+        d = x[q] - x[a]
+        length = torch.linalg.vector_norm(d, dim=1, keepdim=True).clamp_min(1e-9)
+        wa, wq = w[a], w[q]
+        denom = wa + wq + alpha[e]
+        s = torch.where(denom > 0, -(length - solver._rest[e]) / (denom * length), 0.0)
+        sd = s * d
+        ga, gq = sign_a * sd, sign_q * sd  # reactions on pinned ends (0 elsewhere)
+        react[:3] += (ga + gq).sum(0)
+        ra, rq = (x[a] - origin).unbind(1), (x[q] - origin).unbind(1)
+        react[3:] += (torch.stack(_cross(ra, ga.unbind(1)), 1) + torch.stack(
+            _cross(rq, gq.unbind(1)), 1
+        )).sum(0)
+        x = x.index_add(0, a, -wa * sd).index_add(0, q, wq * sd)
     # Collision with Coulomb friction against the static arm.
-    sdf, normal = _capsule_sdf(x, capsules[0:3], capsules[3:6], capsules[6])
-    depth = (thickness - sdf).clamp_min(0.0) * free
-    pushed = [x[i] + depth * normal[i] for i in _XYZ]
-    # Cancel tangential slip up to mu * normal push.
-    slip = [pushed[i] - x_prev[i] for i in _XYZ]
+    xs = x.unbind(1)
+    sdf, normal = _capsule_sdf(xs, capsules[0:3], capsules[3:6], capsules[6])
+    depth = (cfg.contact_thickness - sdf).clamp_min(0.0) * free[:, 0]
+    out = [xs[i] + depth * normal[i] for i in _XYZ]
+    slip = [out[i] - x_prev[:, i] for i in _XYZ]
     slip_n = _dot(slip, normal)
     slip_t = [slip[i] - slip_n * normal[i] for i in _XYZ]
     slip_norm = _dot(slip_t, slip_t).sqrt().clamp_min(1e-12)
-    limit = friction * depth
+    limit = solver.friction * depth
     factor = torch.where(slip_norm <= limit, torch.ones_like(limit), limit / slip_norm)
     factor = factor * (depth > 0).to(depth.dtype)
-    x_new = [pushed[i] - factor * slip_t[i] for i in _XYZ]
-    contact = contact - torch.stack([x_new[i] - x[i] for i in _XYZ])
-    v_new = torch.stack([(x_new[i] - x_prev[i]) / h for i in _XYZ])
-    return torch.stack(x_new), v_new, contact, force, torque
-
-
-def _finish(
-    x: torch.Tensor,
-    v: torch.Tensor,
-    contact: torch.Tensor,
-    capsules: torch.Tensor,
-    scale: torch.Tensor,
-    limits: torch.Tensor,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The step's contact force (V, B, 3) and divergence flags (B,).
-
-    ``contact`` (3, V, B) is the sum of the collision passes' -dx, ``scale`` (V,) is m / (n h^2),
-    x, v (3, V, B) are the final state and ``limits`` holds max_speed^2 and -max_penetration.
-    """
-    finite = torch.isfinite(x).all(0).all(0) & torch.isfinite(v).all(0).all(0)
-    fast = _dot(v, v).amax(0) > limits[0]
-    sdf, _ = _capsule_sdf(torch.nan_to_num(x), capsules[0:3], capsules[3:6], capsules[6])
-    deep = sdf.amin(0) < limits[1]
-    contact = (contact * scale[:, None]).movedim(0, -1).contiguous()
-    return contact, ~finite | fast | deep
-
-
-_COMPILED: dict[tuple, Callable[..., tuple]] = {}
-
-
-def _compiled(fn: Callable[..., tuple], key: tuple) -> Callable[..., tuple]:
-    """fn compiled for one shape signature, once per process (compiling on its first call).
-
-    Each signature gets its own copy of the code object: dynamo keeps its compilations per code
-    object and, with fullgraph, raises past ``recompile_limit`` (8) of them, which a test run
-    over many batch sizes would reach; a private copy also keeps the per-call guard check short.
-    """
-    key = (fn.__name__, *key)
-    compiled = _COMPILED.get(key)
-    if compiled is not None:
-        return compiled
-    code = types.FunctionType(fn.__code__.replace(), fn.__globals__, fn.__name__, fn.__defaults__)
-    # Partner indices are built in range by the solver: skip inductor's per-load bounds check.
-    compiled = torch.compile(
-        code,
-        fullgraph=True,
-        dynamic=False,
-        options={"assert_indirect_indexing": False, "size_asserts": False},
-    )
-    _COMPILED[key] = compiled
-    return compiled
+    pushed = torch.stack([out[i] - factor * slip_t[i] for i in _XYZ], 1)
+    contact -= pushed - x
+    return pushed, (pushed - x_prev) / h
 
 
 class ClothSolver:
-    """Steps B sleeves that share one mesh topology.
+    """Steps B garments that share one mesh topology, each with its own material.
 
     Example:
         >>> import torch
         >>> from hmpc.envs.dressing.garment import GarmentConfig, build_sleeve
-        >>> mesh = build_sleeve(GarmentConfig())
-        >>> solver = ClothSolver(mesh, SolverConfig(substeps=4, compile=False))
+        >>> garment = GarmentConfig()
+        >>> mesh = build_sleeve(garment)
+        >>> solver = ClothSolver([garment], SolverConfig(substeps=4))
         >>> x = mesh.rest_positions.float()[:, None].clone(); v = torch.zeros_like(x)
         >>> target = x[mesh.grasp].clone()
         >>> end = torch.full((1, 1, 3), 9.0)
@@ -283,74 +224,89 @@ class ClothSolver:
 
     def __init__(
         self,
-        mesh: SleeveMesh,
+        garments: Sequence[GarmentConfig],
         cfg: SolverConfig,
-        friction: float = 0.5,
         device: torch.device | str = "cpu",
-        dtype: torch.dtype = torch.float32,
     ):
-        self.mesh, self.cfg, self.friction = mesh, cfg, friction
-        self.device, self.dtype = torch.device(device), dtype
-        V = mesh.n_vertices
-        mass = mesh.mass.to(device, dtype)
-        grasped = torch.zeros(V, dtype=torch.bool, device=self.device)
-        grasped[mesh.grasp.to(self.device)] = True
-        self.grasped = grasped
+        self.cfg = cfg
+        self.device = torch.device(device)
+        backend = cfg.backend
+        if backend == "auto":
+            backend = "native" if self.device.type == "cpu" else "torch"
+        if backend == "native" and self.device.type != "cpu":
+            raise ValueError("SolverConfig.backend='native' runs on the CPU only")
+        self.backend = backend
+        self.mesh = build_sleeve(garments[0])
+        self.topology = garments[0].topology()
+        mesh = self.mesh
+        R, n = mesh.grid.shape
+        V = R * n
+        # Grid position p holds mesh vertex grid[p]; position_of[vertex] is the inverse.
+        self._grid = mesh.grid.flatten().to(self.device)
+        position_of = torch.empty_like(mesh.grid.flatten())
+        position_of[mesh.grid.flatten()] = torch.arange(V)
+        self._position_of = position_of.to(self.device)
+        pinned = torch.zeros(V, dtype=torch.bool)
+        pinned[position_of[mesh.grasp]] = True
+        self._pinned = pinned.to(self.device)
+        self._grasp_positions = position_of[mesh.grasp].to(self.device)
+        self._free = (~pinned).float().to(self.device)  # (V,)
+        self._free_mask = (~self._pinned)[:, None, None]  # (V, 1, 1) bool
+        starts = torch.cumsum(torch.tensor([0] + [(R - dr) * n for _, dr, _ in SPRING_GRID]), 0)
+        self._sweep, table = [], []
+        for blk, _, first in _colours(R, n):
+            dr, dj = SPRING_GRID[blk][1:]
+            r, j = first // n, first % n
+            q = (r + dr) * n + (j + dj) % n
+            e = starts[blk] + first
+            keep = ~(pinned[first] & pinned[q])
+            a, q, e = first[keep], q[keep], e[keep]
+            sign = lambda p, s: (pinned[p].float() * s)[:, None, None].to(self.device)  # noqa: E731
+            dev = lambda t: t.to(self.device)  # noqa: E731
+            self._sweep.append((dev(a), dev(q), dev(e), sign(a, -1.0), sign(q, 1.0)))
+            pin = pinned[a].int() + 2 * pinned[q].int()
+            table.append(torch.stack([a, q, e, pin], -1))
+        # The native sweep's rows (a, q, e, pinned end: 0 none, 1 a, 2 q), in sweep order.
+        self._table = torch.cat(table).to(torch.int32).contiguous()
+        self._limits = torch.tensor([cfg.max_speed**2, -cfg.max_penetration], device=self.device)
+        self.set_garments(list(garments))
+
+    def set_garments(self, garments: Sequence[GarmentConfig]) -> None:
+        """Gives every env its garment (same topology as the solver's): springs, masses, friction."""
+        for g in garments:
+            if g.topology() != self.topology:
+                raise ValueError(
+                    f"garment topology {g.topology()} differs from the solver's {self.topology} "
+                    "(n_around, n_rings, strip_rings, grasp_half_width must match in one batch)"
+                )
+        self.garments = list(garments)
+        meshes = [_mesh(g) for g in garments]
+        dev = self.device
+        grid = self._grid.cpu()
+        k = torch.stack([spring_stiffness(m, g) for m, g in zip(meshes, garments)], -1)  # (E, B)
+        self._compliance = (1.0 / k).float().to(dev).contiguous()  # m/N
+        self._rest = torch.stack([m.rest for m in meshes], -1).float().to(dev).contiguous()
+        mass = torch.stack([m.mass[grid] for m in meshes], -1).float().to(dev)  # (V, B)
         self.mass = mass
-        self.inv_mass = torch.where(grasped, torch.zeros_like(mass), 1.0 / mass)
-        self.grasp_index = mesh.grasp.to(self.device)
-        self.grasp_weight = float(mesh.mass[mesh.grasp].sum())
-        self.gravity = torch.tensor([0.0, 0.0, -cfg.gravity], device=self.device, dtype=dtype)
-        self._free = (~grasped).to(dtype)[:, None]  # (V, 1)
-        self._limits = torch.tensor(
-            [cfg.max_speed**2, -cfg.max_penetration], device=self.device, dtype=dtype
-        )
-        self._build_sweep(mesh)
-        self._sweep_h2: tuple[float, _Sweep] | None = None
+        self._w = torch.where(self._pinned[:, None], 0.0, 1.0 / mass).contiguous()
+        if self.backend == "torch":
+            self._rest = self._rest[:, None]  # (E, 1, B)
+            self._w = self._w[:, None]  # (V, 1, B)
+        self.friction = torch.tensor([g.friction for g in garments], device=dev)
+        self.damping = torch.tensor([g.damping for g in garments], device=dev)
+        self.grasp_weight = mass[self._pinned].sum(0)  # (B,)
+        self.total_mass = mass.sum(0)
 
-    def _build_sweep(self, mesh: SleeveMesh) -> None:
-        """Per-vertex (K, V) tables of the colours (see ``_Sweep``)."""
-        V, K = mesh.n_vertices, len(mesh.colors)
-        dev, dt = self.device, self.dtype
-        partner = torch.arange(V, device=dev).repeat(K, 1)
-        rest = torch.zeros(K, V, dtype=dt, device=dev)
-        wsum = torch.ones(K, V, dtype=dt, device=dev)
-        comp = torch.zeros(K, V, dtype=dt, device=dev)
-        weight = torch.zeros(K, V, dtype=dt, device=dev)
-        touches: list[bool] = []
-        for k, c in enumerate(mesh.colors):
-            a, b = c.a.to(dev), c.b.to(dev)
-            ends = torch.cat([a, b])
-            if ends.unique().numel() != ends.numel():
-                raise ValueError(f"mesh colour {k} ({c.family}) has constraints sharing a vertex")
-            # A constraint between two pinched vertices can never move: drop it.
-            keep = ~(self.grasped[a] & self.grasped[b])
-            a, b = a[keep], b[keep]
-            for u, w in ((a, b), (b, a)):
-                partner[k, u] = w
-                rest[k, u] = c.rest.to(dev, dt)[keep]
-                comp[k, u] = c.compliance.to(dev, dt)[keep]
-                wsum[k, u] = self.inv_mass[a] + self.inv_mass[b]
-                weight[k, u] = self.inv_mass[u]
-            touches.append(bool(self.grasped[a].any() or self.grasped[b].any()))
-        touched = partner != torch.arange(V, device=dev)
-        react = (touched & self.grasped)[:, self.grasp_index].to(dt)
-        self._partner, self._touches = partner, tuple(touches)
-        self._rest, self._weight, self._react = rest, weight, react
-        self._wsum, self._compliance = wsum, comp
+    def _inverse_denominator(self, alpha: torch.Tensor) -> torch.Tensor:
+        """(E, B) 1 / (w_a + w_q + compliance / h^2) of every constraint (0 if both pinned)."""
+        a, q, e = self._table[:, 0].long(), self._table[:, 1].long(), self._table[:, 2].long()
+        out = torch.zeros_like(alpha)
+        out[e] = 1.0 / (self._w[a] + self._w[q] + alpha[e])
+        return out.contiguous()
 
-    def _sweep(self, h2: float) -> _Sweep:
-        """The sweep's tables for substep length h (cached: the denominators depend on h^2)."""
-        if self._sweep_h2 is None or self._sweep_h2[0] != h2:
-            g = self.grasp_index
-            denom = self._wsum + self._compliance / h2
-            coef = torch.stack([self._rest, denom, self._weight])[..., None]
-            grasp_coef = torch.stack([self._rest[:, g], denom[:, g], self._react])[..., None]
-            sweep = _Sweep(
-                self._partner, coef, self._partner[:, g].contiguous(), grasp_coef, self._touches
-            )
-            self._sweep_h2 = (h2, sweep)
-        return self._sweep_h2[1]
+    @property
+    def batch_size(self) -> int:
+        return len(self.garments)
 
     def step(
         self,
@@ -372,67 +328,85 @@ class ClothSolver:
         cfg = self.cfg
         n = cfg.substeps
         h = dt / n
-        h2 = h * h
-        decay = float(torch.exp(torch.tensor(-cfg.damping * h)))
         V, B = x.shape[:2]
-        sweep = self._sweep(h2)
-        cm = lambda t: t.movedim(-1, 0).contiguous()  # noqa: E731  (..., 3) -> (3, ...)
-        xs, vs, contact = cm(x), cm(v), x.new_zeros(3, V, B)
-        force, torque = x.new_zeros(3, B), x.new_zeros(3, B)
-        grasp = torch.stack([cm(grasp_from), cm(grasp_to)])
-        gripper = torch.stack([cm(gripper_from), cm(gripper_to)])
+        if B != self.batch_size:
+            raise ValueError(f"cloth state has batch {B}, the solver's garments {self.batch_size}")
+
+        def to_grid(t: torch.Tensor) -> torch.Tensor:  # (V, B, 3) mesh order -> (V, 3, B) grid
+            return t[self._grid].permute(0, 2, 1).contiguous()
+
+        def pinned_grid(t: torch.Tensor) -> torch.Tensor:  # (G, B, 3) -> (V, 3, B), 0 off it
+            return t.new_zeros(V, 3, B).index_copy_(0, self._grasp_positions, t.permute(0, 2, 1))
+
+        xs, vs = to_grid(x), to_grid(v)
+        contact = torch.zeros_like(xs)
+        react = x.new_zeros(6, B)
+        grasp0, grasp1 = pinned_grid(grasp_from), pinned_grid(grasp_to)
         a, b, r = colliders._component_major()
-        capsules = torch.cat([a, b, r[None]])  # (7, C, B)
-        fall = self.gravity[:, None, None] * (h * self._free)  # (3, V, 1)
-        scalars: torch.Tensor | list[float] = [h, decay, cfg.contact_thickness, self.friction]
-        fractions: list[torch.Tensor] | list[float] = [k / n for k in range(1, n + 1)]
-        substep, finish, strict = _substep, _finish, nullcontext()
-        if cfg.compile:
-            # 0-d tensors, not Python floats, so that a new dt, damping or friction (or the
-            # next substep) reuses the compiled kernels instead of specialising on the value.
-            scalars = torch.tensor(scalars, device=x.device, dtype=x.dtype)
-            fractions = list(torch.tensor(fractions, device=x.device, dtype=x.dtype).unbind())
-            key = (
-                V,
-                B,
-                grasp_from.shape[0],
-                capsules.shape[1],
-                x.device,
-                x.dtype,
-                torch.get_num_threads(),
-                sweep.touches_grasp,
-                cfg.iterations,
-            )
-            substep, finish = _compiled(_substep, key), _compiled(_finish, key)
-            # Compiling happens in the first call: make a failure raise, never run eagerly.
-            strict = torch._dynamo.config.patch(suppress_errors=False)
-        with strict:
-            for s in fractions:
-                xs, vs, contact, force, torque = substep(
-                    xs,
-                    vs,
-                    contact,
-                    force,
-                    torque,
-                    grasp,
-                    gripper,
-                    s,
-                    scalars,
-                    fall,
-                    self._free,
-                    self.grasp_index,
-                    sweep,
-                    capsules,
-                    cfg.iterations,
+        capsules = torch.cat([a, b, r[None]]).contiguous()  # (7, C, B)
+        alpha = self._compliance / (h * h)
+        if self.backend == "native":
+            lib, ptr = native.kernels(), native.ptr
+            decay = torch.exp(-self.damping * h).contiguous()
+            origin0, origin1 = gripper_from.T.contiguous(), gripper_to.T.contiguous()
+            scratch, origin = torch.empty_like(xs), torch.empty_like(origin0)
+            inv_denom = self._inverse_denominator(alpha)
+            lib.xpbd_step(
+                V, B, len(self._table), ptr(self._table), ptr(inv_denom),
+                ptr(self._rest), ptr(self._w), ptr(self._free), ptr(grasp0), ptr(grasp1),
+                ptr(origin0), ptr(origin1), n, h, cfg.gravity * h, ptr(decay),
+                ptr(self.friction), cfg.contact_thickness, capsules.shape[1], ptr(capsules),
+                ptr(xs), ptr(vs), ptr(scratch), ptr(origin), ptr(contact), ptr(react),
+            )  # fmt: skip
+        else:
+            for k in range(1, n + 1):
+                s = k / n
+                target = grasp0 + s * (grasp1 - grasp0)
+                origin = (gripper_from + s * (gripper_to - gripper_from)).T
+                xs, vs = _torch_substep(
+                    self, xs, vs, target, origin, h, alpha[:, None], capsules, contact, react
                 )
-            contact, diverged = finish(
-                xs, vs, contact, capsules, self.mass / (n * h2), self._limits
-            )
-        x.copy_(xs.movedim(0, -1))
-        v.copy_(vs.movedim(0, -1))
-        scale = 1.0 / (n * h2)
-        force = (force * scale).T.contiguous()
-        torque = (torque * scale).T.contiguous()
+        contact, diverged = _finish(xs, vs, contact, capsules, self.mass / (n * h * h), self._limits)
+
+        def to_mesh(t: torch.Tensor) -> torch.Tensor:  # (V, 3, B) grid -> (V, B, 3) mesh order
+            return t.permute(0, 2, 1)[self._position_of]
+
+        x.copy_(to_mesh(xs))
+        v.copy_(to_mesh(vs))
+        react = react / (n * h * h)
+        force, torque = react[:3].T.contiguous(), react[3:].T.contiguous()
         # Weight of the pinched patch hangs on the gripper directly.
         force[:, 2] -= self.grasp_weight * cfg.gravity
-        return StepResult(force, torque, contact, diverged)
+        return StepResult(force, torque, to_mesh(contact).contiguous(), diverged)
+
+
+def _finish(
+    x: torch.Tensor,
+    v: torch.Tensor,
+    contact: torch.Tensor,
+    capsules: torch.Tensor,
+    scale: torch.Tensor,
+    limits: torch.Tensor,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The step's contact force (V, 3, B) and divergence flags (B,).
+
+    ``contact`` is the sum of the collision passes' -dx, ``scale`` (V, B) is m / (n h^2),
+    x, v (V, 3, B) are the final state and ``limits`` holds max_speed^2 and -max_penetration.
+    """
+    finite = torch.isfinite(x).all(0).all(0) & torch.isfinite(v).all(0).all(0)
+    fast = (v * v).sum(1).amax(0) > limits[0]
+    sdf, _ = _capsule_sdf(
+        torch.nan_to_num(x).unbind(1), capsules[0:3], capsules[3:6], capsules[6]
+    )
+    deep = sdf.amin(0) < limits[1]
+    return contact * scale[:, None], ~finite | fast | deep
+
+
+_MESHES: dict[GarmentConfig, SleeveMesh] = {}
+
+
+def _mesh(garment: GarmentConfig) -> SleeveMesh:
+    """The mesh of one garment (cached: a batch usually repeats a few garments many times)."""
+    if garment not in _MESHES:
+        _MESHES[garment] = build_sleeve(garment)
+    return _MESHES[garment]

@@ -19,7 +19,7 @@ from torchrl.envs import EnvBase
 from hmpc import keys
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.cloth import ClothSolver, Colliders, SolverConfig
-from hmpc.envs.dressing.garment import GarmentConfig, build_sleeve
+from hmpc.envs.dressing.garment import MATERIAL_FIELDS, GarmentConfig
 from hmpc.envs.dressing.scenarios import (
     check_scenario,
     seam_passed_elbow,
@@ -53,9 +53,22 @@ class DressingConfig:
     workspace_low: tuple[float, float, float] = (-0.6, -0.45, -0.35)
     workspace_high: tuple[float, float, float] = (0.75, 0.8, 0.6)
     settle_steps: int = 150  # 1.5 s of damped hanging before the tare
+    # Per-env material at each reset: GarmentConfig field -> (low, high), drawn uniformly
+    # (fields in garment.MATERIAL_FIELDS); empty: every env wears `garment`.
+    randomize_garment: dict[str, tuple[float, float]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         check_scenario(self.scenario)
+        for name, bounds in self.randomize_garment.items():
+            if name not in MATERIAL_FIELDS:
+                raise ValueError(
+                    f"DressingConfig.randomize_garment: unknown field {name!r}; "
+                    f"expected one of {MATERIAL_FIELDS}"
+                )
+            if len(bounds) != 2 or not bounds[0] <= bounds[1]:
+                raise ValueError(
+                    f"DressingConfig.randomize_garment.{name} must be [low, high], got {bounds}"
+                )
         if not (self.force_limit > 0 and self.max_steps > 0 and self.velocity_noise >= 0):
             raise ValueError(
                 "DressingConfig: force_limit and max_steps must be > 0, velocity_noise >= 0"
@@ -96,10 +109,9 @@ def settled_sleeve(
     Every reset starts from this shape, translated to the start pose, and the wrench is the tare
     (the paper zeroes the F/T sensor with the gown hanging). Cached: it depends only on configs.
     """
-    mesh = build_sleeve(garment)
     # Damping only speeds the settling up; at rest it changes neither shape nor force.
-    cfg = dataclasses.replace(solver_cfg, damping=10.0)
-    solver = ClothSolver(mesh, cfg, garment.friction, device=device)
+    solver = ClothSolver([dataclasses.replace(garment, damping=10.0)], solver_cfg, device=device)
+    mesh = solver.mesh
     x = mesh.rest_positions.to(device, torch.float32)[:, None].clone()
     v = torch.zeros_like(x)
     far = torch.full((1, 1, 3), 100.0, device=device)
@@ -148,10 +160,9 @@ class DressingEnv(EnvBase):
     ):
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.config = config or DressingConfig()
-        self.mesh = build_sleeve(self.config.garment)
-        self.solver = ClothSolver(
-            self.mesh, self.config.solver, self.config.garment.friction, device=self.device
-        )
+        self.garments = [self.config.garment] * batch_size
+        self.solver = ClothSolver(self.garments, self.config.solver, device=self.device)
+        self.mesh = self.solver.mesh
         self.dt = keys.CONTROL_DT
         self._generator = torch.Generator().manual_seed(0 if seed is None else seed)
         B, V, dev = batch_size, self.mesh.n_vertices, self.device
@@ -167,7 +178,10 @@ class DressingEnv(EnvBase):
         self._passed = torch.zeros(B, dtype=torch.bool, device=dev)
         self._make_specs()
         self._obs = self._empty_observation()
-        self._settle()
+        self._rest_shape = torch.zeros(B, V, 3, device=dev)
+        self._tare = torch.zeros(B, 6, device=dev)
+        self.rim_drop = torch.zeros(B, device=dev)
+        self._settle(torch.ones(B, dtype=torch.bool))
         self._load_arms(torch.ones(B, dtype=torch.bool))
         if seed is not None:
             self.set_seed(seed)
@@ -219,11 +233,40 @@ class DressingEnv(EnvBase):
         return self.observation_spec.zero()
 
     # --- scene building and reset randomisation --------------------------------------------
-    def _settle(self) -> None:
-        self._rest_shape, self._tare = settled_sleeve(
-            self.config.garment, self.config.solver, self.config.settle_steps, str(self.device)
-        )
-        self.rim_drop = float(-self._rest_shape[self.mesh.rim, 2].min())
+    def _settle(self, mask: torch.Tensor) -> None:
+        """Each masked env's hanging rest shape, tare and rim drop, for its own garment."""
+        for b in torch.nonzero(mask).flatten().tolist():
+            shape, tare = settled_sleeve(
+                self.garments[b], self.config.solver, self.config.settle_steps, str(self.device)
+            )
+            self._rest_shape[b], self._tare[b] = shape, tare
+            self.rim_drop[b] = -shape[self.mesh.rim, 2].min()
+
+    def set_garments(self, garments: list[GarmentConfig]) -> None:
+        """Gives env b the garment ``garments[b]`` (material and opening, one topology).
+
+        Call it before a reset: the solver's materials change at once, and each env starts its
+        next trial from its own garment's rest shape, with its own tare.
+        """
+        if len(garments) != self.batch_size[0]:
+            raise ValueError(
+                f"set_garments needs one garment per env ({self.batch_size[0]}), got {len(garments)}"
+            )
+        changed = torch.tensor([g != old for g, old in zip(garments, self.garments, strict=True)])
+        self.garments = list(garments)
+        self.solver.set_garments(self.garments)
+        self._settle(changed)
+
+    def _randomize_garments(self, mask: torch.Tensor) -> None:
+        ranges = self.config.randomize_garment
+        if not ranges or not mask.any():
+            return
+        garments = list(self.garments)
+        for b in torch.nonzero(mask).flatten().tolist():
+            u = torch.rand(len(ranges), generator=self._generator, dtype=torch.float64).tolist()
+            values = {name: lo + (hi - lo) * ui for (name, (lo, hi)), ui in zip(ranges.items(), u)}
+            garments[b] = dataclasses.replace(self.config.garment, **values)
+        self.set_garments(garments)
 
     def _load_arms(self, mask: torch.Tensor) -> None:
         """Reads each masked env's colliders and taxels from its SAPIEN scene."""
@@ -266,7 +309,7 @@ class DressingEnv(EnvBase):
         redrawn (the fixed scenario starts are used as they are)."""
         for _ in range(tries):
             start = start_position(
-                self.config.scenario, self.participants[b], self.rim_drop, self._generator
+                self.config.scenario, self.participants[b], float(self.rim_drop[b]), self._generator
             ).to(self.device, torch.float32)
             if self.config.scenario != "random":
                 return start
@@ -275,7 +318,7 @@ class DressingEnv(EnvBase):
                 self._colliders.b[b : b + 1],
                 self._colliders.radius[b : b + 1],
             )
-            sdf, _ = one.signed_distance((self._rest_shape + start)[:, None])
+            sdf, _ = one.signed_distance((self._rest_shape[b] + start)[:, None])
             if sdf.min() > 2 * self.config.solver.contact_thickness:
                 return start
         raise RuntimeError(
@@ -289,11 +332,12 @@ class DressingEnv(EnvBase):
         if tensordict is not None and "_reset" in tensordict.keys():
             mask = tensordict["_reset"].reshape(B).cpu()
         self._randomize_participants(mask)
+        self._randomize_garments(mask)
         self._load_arms(mask)
         for b in torch.nonzero(mask).flatten().tolist():
             start = self._draw_start(b)
             self._pos[b] = start
-            self._x[:, b] = self._rest_shape + start
+            self._x[:, b] = self._rest_shape[b] + start
             self.scenes[b].set_gripper_pose(start, 0.0)
         m = mask.to(self.device)
         self._v[:, m] = 0.0
@@ -303,7 +347,7 @@ class DressingEnv(EnvBase):
         fresh = self._empty_observation()
         meas = fresh[keys.MEASUREMENT]
         meas[:, keys.POS] = self._pos
-        fresh[keys.UNTARED_WRENCH] = self._tare.expand(B, 6).clone()
+        fresh[keys.UNTARED_WRENCH] = self._tare.clone()
         fresh[keys.SEAM_POSITION] = self._x[self._rim].mean(0)
         self._obs = torch.where(m[:, None], fresh, self._obs)
         return self._obs.clone()
@@ -347,7 +391,7 @@ class DressingEnv(EnvBase):
         untared = torch.cat([out.gripper_force, out.gripper_torque], -1)
         # The tare is an offset fixed in the sensor's frame, reported in the torso frame.
         rot = _yaw_matrix(self._yaw)
-        tare = torch.cat([rot @ self._tare[:3], rot @ self._tare[3:]], -1)
+        tare = torch.cat([rot @ self._tare[:, :3, None], rot @ self._tare[:, 3:, None]], 1)[..., 0]
         wrench = untared - tare
         fmap = force_map(out.contact_force, self._x, self._taxels)
         rim = self._x[self._rim].transpose(0, 1)  # (B, R, 3)
@@ -473,8 +517,9 @@ class DressingEnv(EnvBase):
         return sdf.T
 
     @property
-    def garment_weight(self) -> float:
-        return self.mesh.total_mass * self.config.solver.gravity
+    def garment_weight(self) -> torch.Tensor:
+        """(B,) each env's garment weight [N]."""
+        return self.solver.total_mass * self.config.solver.gravity
 
 
 __all__ = ["DressingConfig", "DressingEnv"]

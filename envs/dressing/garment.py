@@ -1,15 +1,39 @@
-"""The hospital-gown sleeve: a tapered cloth tube as a structured grid, and its constraints.
+"""The hospital gown around the armhole: a tapered sleeve sewn into a strip of gown body.
 
-Vertex ``(ring i, around j)`` has index ``i * n_around + j``. Ring 0 is the entry opening: its rim
-is the seam where the sleeve is sewn onto the gown body (the paper's "inner seam"). Around index
-``j = 0`` is the top of the rim, where the gripper pinches the garment.
+Geometry (metres, in the gripper's frame with the armhole's top at the origin):
 
-Rest geometry is given in the gripper's frame with the rim's top at the origin, the opening facing
-+X (its normal along the forearm) and the sleeve running toward -X, away from the person.
+- The **sleeve** is a tapered tube of ``n_rings`` rings of ``n_around`` vertices, from the
+  armhole (ring 0, radius ``opening_radius``) to the cuff (``cuff_radius``), ``length`` long,
+  running toward -X, away from the person. Vertex ``(ring i, around j)`` has index
+  ``i * n_around + j``; ``j = 0`` is the top.
+- Ring 0 is the **armhole seam**, where the sleeve is sewn into the gown body (the paper's
+  "inner seam"). The stitched seam is stiffer in bending (``hem_bend_stiffness``).
+- The **gown strip** is the part of the gown body around the armhole: an annulus ``strip_width``
+  wide in the armhole's plane (x = 0), ``strip_rings`` rings of ``n_around`` vertices after the
+  sleeve's. A loose tube's opening flattens under its own weight and folds freely when its bottom
+  meets the fist; sewn into the gown body it keeps its shape, so a hooked seam carries load at
+  once (the opening cannot simply fold away).
+- The gripper pinches the top of the armhole: ``2 * grasp_half_width + 1`` seam vertices and the
+  fabric just behind (sleeve) and above (gown) them. Holding an arc, not a point, fixes the
+  opening's orientation so that it faces the fist.
 
-Because the mesh is a structured grid, every constraint family splits into colours whose
-constraints share no vertex, so a colour can be projected in one vectorised pass (graph-coloured
-Gauss-Seidel) without write conflicts.
+Material (SI units; woven cotton/poly gown fabric, 120 g/m^2):
+
+- ``stretch_stiffness`` [N/m]: tensile stiffness per unit width (force per width per strain).
+  Kawabata-type tensile tests of woven gown fabric give a few per cent strain at ~5 N per cm of
+  width, i.e. ~2e4 N/m. An edge of length L carrying the area A (half of each adjacent quad)
+  is a spring of ``stretch_stiffness * A / L^2`` N/m.
+- ``shear_stiffness`` [N/m]: in-plane shear rigidity (woven fabric trellises easily; KES shear
+  rigidity ~1 gf/cm/deg ~ 50 N/m). Each quad's two diagonals are springs of
+  ``shear_stiffness * A_quad / L^2``.
+- ``bend_stiffness``, ``hem_bend_stiffness`` [N/m]: skip-one "bending" springs (a vertex to the
+  next-but-one along a ring or along the sleeve), the seam ring's being the stiff stitched hem.
+  These are spring constants, not a flexural rigidity: fabric folds at low force.
+- ``areal_density`` [kg/m^2], lumped on the vertices by quad area; ``friction`` the Coulomb
+  coefficient against skin (0.4-0.65 measured); ``damping`` [1/s] air drag on every vertex.
+
+The constraint set is a list of springs (``SleeveMesh.springs``) with a family code each, so
+that the solver turns a material into per-spring stiffness with one gather (`spring_stiffness`).
 """
 
 from __future__ import annotations
@@ -19,25 +43,53 @@ from dataclasses import dataclass
 
 import torch
 
+# Spring families, in the order of `SPRING_FAMILIES` (the codes in SleeveMesh.family).
+SPRING_FAMILIES = ("stretch", "shear", "bend", "hem_bend")
+STRETCH, SHEAR, BEND, HEM_BEND = range(4)
+# Every spring joins grid vertex (r, j) to (r + dr, j + dj) (columns wrap around): one block of
+# springs per (family, dr, dj), for every r < R - dr, in this order in `SleeveMesh.springs`. The
+# solver computes each block as a shifted difference of the grid (`cloth.py`).
+SPRING_GRID = (
+    (STRETCH, 0, 1),  # around each ring
+    (STRETCH, 1, 0),  # between consecutive rows
+    (SHEAR, 1, 1),  # the two diagonals of each quad
+    (SHEAR, 1, -1),
+    (BEND, 0, 2),  # skip-one along each ring (the seam row's: the stiff hem)
+    (BEND, 2, 0),  # skip-one across rows
+)
+
+# Per-env material and shape parameters (GarmentConfig fields a batch may vary, e.g. for system
+# identification or randomisation); the others fix the mesh topology.
+MATERIAL_FIELDS = (
+    "stretch_stiffness",
+    "shear_stiffness",
+    "bend_stiffness",
+    "hem_bend_stiffness",
+    "areal_density",
+    "friction",
+    "damping",
+    "opening_radius",
+)
+
 
 @dataclass(frozen=True)
 class GarmentConfig:
-    """Sleeve geometry and material. Lengths in metres, compliance in m/N (XPBD)."""
+    """Gown geometry and material (SI units, see the module doc)."""
 
-    opening_radius: float = 0.11  # armhole: ~0.69 m circumference
-    cuff_radius: float = 0.075
-    length: float = 0.38
-    n_around: int = 24  # multiple of 4 (bending colours)
+    opening_radius: float = 0.11  # m: armhole, ~0.69 m circumference
+    cuff_radius: float = 0.075  # m
+    length: float = 0.38  # m, armhole to cuff
+    n_around: int = 24  # multiple of 4 (bending springs)
     n_rings: int = 19
+    strip_width: float = 0.10  # m of gown body around the armhole
+    strip_rings: int = 3
     areal_density: float = 0.12  # kg/m^2 (120 g/m^2 woven cotton-poly)
-    stretch_compliance: float = 0.0  # woven fabric: as stiff as the solver allows
-    shear_compliance: float = 0.05  # woven fabric shears easily (trellising)
-    bend_compliance: float = 0.3  # folds and bunches at low force
-    hem_bend_compliance: float = 1e-4  # the stitched hem at the opening keeps the rim round
-    friction: float = 0.4  # Coulomb coefficient against skin (0.4-0.65)
-    # The gripper pinches the rim's top arc (this many rim vertices each side of the top one)
-    # and the fabric just behind it: holding an arc, not a point, fixes the opening's orientation
-    # so that it faces the fist instead of tipping back under the sleeve's weight.
+    stretch_stiffness: float = 2.0e4  # N/m per unit width
+    shear_stiffness: float = 50.0  # N/m
+    bend_stiffness: float = 3.0  # N/m per skip-one spring
+    hem_bend_stiffness: float = 1.0e4  # N/m: the stitched seam keeps the armhole round
+    friction: float = 0.5  # Coulomb coefficient against skin (0.4-0.65)
+    damping: float = 1.0  # 1/s, air drag
     grasp_half_width: int = 2
 
     def __post_init__(self) -> None:
@@ -47,22 +99,34 @@ class GarmentConfig:
             )
         if self.n_rings < 4:
             raise ValueError(f"GarmentConfig.n_rings must be >= 4, got {self.n_rings}")
-        for name in ("opening_radius", "cuff_radius", "length", "areal_density"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"GarmentConfig.{name} must be positive")
+        if self.strip_rings < 0 or (self.strip_rings > 0) != (self.strip_width > 0):
+            raise ValueError("GarmentConfig: strip_rings >= 0, and > 0 exactly when strip_width > 0")
+        for name in (
+            "opening_radius",
+            "cuff_radius",
+            "length",
+            "areal_density",
+            "stretch_stiffness",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"GarmentConfig.{name} must be positive, got {value}")
+        for name in ("shear_stiffness", "bend_stiffness", "hem_bend_stiffness", "damping"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"GarmentConfig.{name} must be >= 0, got {value}")
         if not 0.0 <= self.friction <= 2.0:
             raise ValueError(f"GarmentConfig.friction must lie in [0, 2], got {self.friction}")
+        if not 0 <= self.grasp_half_width < self.n_around // 4:
+            raise ValueError("GarmentConfig.grasp_half_width must lie in [0, n_around / 4)")
 
+    def topology(self) -> tuple:
+        """What fixes the mesh's connectivity: garments that agree here can share one batch."""
+        return (self.n_around, self.n_rings, self.strip_rings, self.grasp_half_width)
 
-@dataclass
-class ConstraintColor:
-    """One colour of distance constraints: no two share a vertex."""
-
-    a: torch.Tensor  # (n,) long
-    b: torch.Tensor  # (n,) long
-    rest: torch.Tensor  # (n,) float
-    compliance: torch.Tensor  # (n,) float, m/N
-    family: str
+    def material(self) -> torch.Tensor:
+        """The per-env parameters (`MATERIAL_FIELDS`) as a float64 vector."""
+        return torch.tensor([float(getattr(self, f)) for f in MATERIAL_FIELDS], dtype=torch.float64)
 
 
 @dataclass
@@ -70,11 +134,15 @@ class SleeveMesh:
     rest_positions: torch.Tensor  # (V, 3) gripper frame
     mass: torch.Tensor  # (V,) kg, lumped
     triangles: torch.Tensor  # (F, 3) long, for rendering and plots
-    colors: list[ConstraintColor]
-    stretch_edges: torch.Tensor  # (E, 2) long: ring + axial edges, for strain checks
-    stretch_rest: torch.Tensor  # (E,)
-    rim: torch.Tensor  # (n_around,) long, ring 0 in order around the opening
+    springs: torch.Tensor  # (E, 2) long: every constraint, as a pair of vertices
+    rest: torch.Tensor  # (E,) m
+    family: torch.Tensor  # (E,) long, index into SPRING_FAMILIES
+    area: torch.Tensor  # (E,) m^2: fabric area a stretch/shear spring stands for (0 for bend)
+    stretch_edges: torch.Tensor  # (S, 2) long: the stretch springs, for strain checks
+    stretch_rest: torch.Tensor  # (S,)
+    rim: torch.Tensor  # (n_around,) long, the armhole seam in order around the opening
     grasp: torch.Tensor  # (G,) long, the pinched patch
+    grid: torch.Tensor  # (R, n_around) long: the vertex at row r (strip edge to cuff), column j
     n_around: int
     n_rings: int
 
@@ -87,108 +155,105 @@ class SleeveMesh:
         return float(self.mass.sum())
 
 
+def spring_stiffness(mesh: SleeveMesh, cfg: GarmentConfig) -> torch.Tensor:
+    """(E,) float64 spring constants [N/m] of a mesh built from ``cfg`` (module doc)."""
+    per_area = torch.tensor(
+        [cfg.stretch_stiffness, cfg.shear_stiffness, 0.0, 0.0], dtype=torch.float64
+    )
+    constant = torch.tensor(
+        [0.0, 0.0, cfg.bend_stiffness, cfg.hem_bend_stiffness], dtype=torch.float64
+    )
+    return per_area[mesh.family] * mesh.area / mesh.rest**2 + constant[mesh.family]
+
+
 def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
-    """Builds the sleeve mesh and its coloured constraints (float64 on CPU)."""
-    na, nr = cfg.n_around, cfg.n_rings
-    i = torch.arange(nr, dtype=torch.float64)[:, None]
-    j = torch.arange(na, dtype=torch.float64)[None, :]
-    s = i / (nr - 1)
+    """Builds the gown mesh (sleeve, seam, strip) and its springs (float64 on CPU)."""
+    na, nr, ns = cfg.n_around, cfg.n_rings, cfg.strip_rings
+    theta = 2 * math.pi * torch.arange(na, dtype=torch.float64) / na
+    s = torch.arange(nr, dtype=torch.float64)[:, None] / (nr - 1)
     radius = cfg.opening_radius + (cfg.cuff_radius - cfg.opening_radius) * s
-    # j = 0 at the top; the opening's centre sits one radius below the gripper.
-    theta = 2 * math.pi * j / na
-    x = -cfg.length * s.expand(nr, na)
-    y = radius * torch.sin(theta)
-    z = -cfg.opening_radius + radius * torch.cos(theta)
-    pos = torch.stack([x, y.expand(nr, na), z], dim=-1).reshape(-1, 3)
-
-    def vid(ii: torch.Tensor, jj: torch.Tensor) -> torch.Tensor:
-        return ii * na + jj % na
-
-    ii, jj = torch.meshgrid(torch.arange(nr), torch.arange(na), indexing="ij")
-    colors: list[ConstraintColor] = []
-
-    def add(family: str, a: torch.Tensor, b: torch.Tensor, compliance, mask_sets) -> None:
-        for mask in mask_sets:
-            aa, bb = a[mask], b[mask]
-            if aa.numel() == 0:
-                continue
-            rest = (pos[aa] - pos[bb]).norm(dim=-1)
-            comp = compliance(aa) if callable(compliance) else torch.full_like(rest, compliance)
-            colors.append(ConstraintColor(aa, bb, rest, comp, family))
-
-    flat_i, flat_j = ii.reshape(-1), jj.reshape(-1)
-    # Stretch around each ring and along the sleeve; two colours each by parity.
-    add(
-        "ring",
-        vid(flat_i, flat_j),
-        vid(flat_i, flat_j + 1),
-        cfg.stretch_compliance,
-        [flat_j % 2 == 0, flat_j % 2 == 1],
+    sleeve = torch.stack(
+        [
+            (-cfg.length * s).expand(nr, na),
+            radius * torch.sin(theta),
+            -cfg.opening_radius + radius * torch.cos(theta),
+        ],
+        dim=-1,
     )
-    ax = flat_i < nr - 1
-    add(
-        "axial",
-        vid(flat_i[ax], flat_j[ax]),
-        vid(flat_i[ax] + 1, flat_j[ax]),
-        cfg.stretch_compliance,
-        [flat_i[ax] % 2 == 0, flat_i[ax] % 2 == 1],
+    r_strip = cfg.opening_radius + cfg.strip_width * torch.arange(1, ns + 1)[:, None] / max(ns, 1)
+    strip = torch.stack(
+        [
+            torch.zeros(ns, na, dtype=torch.float64),
+            r_strip * torch.sin(theta),
+            -cfg.opening_radius + r_strip * torch.cos(theta),
+        ],
+        dim=-1,
     )
-    # Shear: both diagonals of each quad.
-    si, sj = flat_i[ax], flat_j[ax]
-    add("shear", vid(si, sj), vid(si + 1, sj + 1), cfg.shear_compliance, [si % 2 == 0, si % 2 == 1])
-    add("shear", vid(si, sj + 1), vid(si + 1, sj), cfg.shear_compliance, [si % 2 == 0, si % 2 == 1])
+    pos = torch.cat([sleeve.reshape(-1, 3), strip.reshape(-1, 3)])
 
-    # Bending as skip-one distances; the opening's ring is the stiffer hem.
-    def ring_bend_compliance(a: torch.Tensor) -> torch.Tensor:
-        on_rim = a < na
-        return torch.where(on_rim, cfg.hem_bend_compliance, cfg.bend_compliance).double()
+    # The grid: rows from the gown strip's outer edge to the cuff (each row a ring), n_around
+    # columns; `grid[r, j]` is the vertex there.
+    rows = [nr * na + (ns - 1 - k) * na for k in range(ns)] + [i * na for i in range(nr)]
+    grid = torch.tensor(rows)[:, None] + torch.arange(na)
+    R = len(rows)
+    seam_row = ns  # the armhole seam's row
 
-    add(
-        "bend",
-        vid(flat_i, flat_j),
-        vid(flat_i, flat_j + 2),
-        ring_bend_compliance,
-        [(flat_j // 2) % 2 == 0, (flat_j // 2) % 2 == 1],
-    )
-    bx = flat_i < nr - 2
-    bi, bj = flat_i[bx], flat_j[bx]
-    add(
-        "bend",
-        vid(bi, bj),
-        vid(bi + 2, bj),
-        cfg.bend_compliance,
-        [(bi // 2) % 2 == 0, (bi // 2) % 2 == 1],
-    )
+    def vid(row: int, j: torch.Tensor) -> torch.Tensor:
+        return grid[row, j % na]
 
-    # Lumped mass: each quad's area split among its four corners.
-    q00 = vid(si, sj)
-    q01, q10, q11 = vid(si, sj + 1), vid(si + 1, sj), vid(si + 1, sj + 1)
-    area = 0.5 * (
-        torch.cross(pos[q01] - pos[q00], pos[q10] - pos[q00], dim=-1).norm(dim=-1)
-        + torch.cross(pos[q10] - pos[q11], pos[q01] - pos[q11], dim=-1).norm(dim=-1)
-    )
-    mass = torch.zeros(nr * na, dtype=torch.float64)
+    # Quad (r, j) has corners (r, j), (r, j+1), (r+1, j), (r+1, j+1).
+    q00, q01, q10, q11 = grid[:-1], grid[:-1].roll(-1, 1), grid[1:], grid[1:].roll(-1, 1)
+    quad_area = 0.5 * (
+        torch.linalg.cross(pos[q01] - pos[q00], pos[q10] - pos[q00], dim=-1).norm(dim=-1)
+        + torch.linalg.cross(pos[q10] - pos[q11], pos[q01] - pos[q11], dim=-1).norm(dim=-1)
+    )  # (R-1, na)
+    zero_row = torch.zeros(1, na, dtype=torch.float64)
+    # Fabric area each spring of a `SPRING_GRID` block stands for (module doc).
+    areas = {
+        (0, 1): 0.5 * (torch.cat([zero_row, quad_area]) + torch.cat([quad_area, zero_row])),
+        (1, 0): 0.5 * (quad_area + quad_area.roll(1, 1)),
+        (1, 1): quad_area,
+        (1, -1): quad_area.roll(1, 1),
+    }
+    pairs, families, area = [], [], []
+    for family, dr, dj in SPRING_GRID:
+        a = grid[: R - dr]
+        b = grid[dr:].roll(-dj, 1)
+        fam = torch.full(a.shape, family)
+        if family == BEND and dr == 0:
+            fam[seam_row] = HEM_BEND
+        pairs.append(torch.stack([a, b], -1).reshape(-1, 2))
+        families.append(fam.reshape(-1))
+        area.append(areas.get((dr, dj), torch.zeros(a.shape, dtype=torch.float64)).reshape(-1))
+    springs, family, area = torch.cat(pairs), torch.cat(families), torch.cat(area)
+    rest = (pos[springs[:, 0]] - pos[springs[:, 1]]).norm(dim=-1)
+    stretch = family == STRETCH
+
+    mass = torch.zeros(len(pos), dtype=torch.float64)
     for q in (q00, q01, q10, q11):
-        mass.index_add_(0, q, cfg.areal_density * area / 4)
-    triangles = torch.cat([torch.stack([q00, q10, q01], -1), torch.stack([q01, q10, q11], -1)])
+        mass.index_add_(0, q.reshape(-1), cfg.areal_density * quad_area.reshape(-1) / 4)
+    triangles = torch.cat(
+        [torch.stack([q00, q10, q01], -1), torch.stack([q01, q10, q11], -1)]
+    ).reshape(-1, 3)
 
-    stretch = [c for c in colors if c.family in ("ring", "axial")]
-    edges = torch.cat([torch.stack([c.a, c.b], -1) for c in stretch])
-    rim = vid(torch.zeros(na, dtype=torch.long), torch.arange(na))
-    rim_arc = torch.arange(-cfg.grasp_half_width, cfg.grasp_half_width + 1)
-    behind = torch.arange(-cfg.grasp_half_width + 1, cfg.grasp_half_width)
-    grasp = torch.cat(
-        [vid(torch.zeros_like(rim_arc), rim_arc), vid(torch.ones_like(behind), behind)]
-    )
+    g = cfg.grasp_half_width
+    arc, inner = torch.arange(-g, g + 1), torch.arange(-max(g - 1, 0), max(g - 1, 0) + 1)
+    # The seam's top arc, the sleeve just behind it and the gown strip above it, to its edge.
+    grasp = [vid(seam_row, arc), vid(seam_row + 1, inner)]
+    grasp += [vid(row, inner) for row in range(seam_row)]
     return SleeveMesh(
         rest_positions=pos,
         mass=mass,
         triangles=triangles,
-        colors=colors,
-        stretch_edges=edges,
-        stretch_rest=torch.cat([c.rest for c in stretch]),
-        rim=rim,
-        grasp=grasp,
+        springs=springs,
+        rest=rest,
+        family=family,
+        area=area,
+        stretch_edges=springs[stretch],
+        stretch_rest=rest[stretch],
+        rim=grid[seam_row],
+        grasp=torch.cat(grasp),
+        grid=grid,
         n_around=na,
         n_rings=nr,
     )

@@ -39,7 +39,8 @@ def start_position(
     front = fist - torch.tensor([arm.fist_radius, 0.0, 0.0], dtype=torch.float64)
     if name == "full_arm":
         return front + torch.tensor(
-            [-START_GAP, 0.0, arm.fist_radius + FULL_ARM_CLEARANCE], dtype=torch.float64
+            [-START_GAP, 0.0, arm.fist_radius + arm.fist_half_height + FULL_ARM_CLEARANCE],
+            dtype=torch.float64,
         )
     if name == "catch":
         return front + torch.tensor([-START_GAP, 0.0, rim_drop], dtype=torch.float64)
