@@ -295,14 +295,18 @@ class ClothSolver:
         self.friction = torch.tensor([g.friction for g in garments], device=dev)
         self.damping = torch.tensor([g.damping for g in garments], device=dev)
         self.grasp_weight = mass[self._pinned].sum(0)  # (B,)
+        self._inv_denom: tuple[float, torch.Tensor] | None = None
         self.total_mass = mass.sum(0)
 
-    def _inverse_denominator(self, alpha: torch.Tensor) -> torch.Tensor:
-        """(E, B) 1 / (w_a + w_q + compliance / h^2) of every constraint (0 if both pinned)."""
-        a, q, e = self._table[:, 0].long(), self._table[:, 1].long(), self._table[:, 2].long()
-        out = torch.zeros_like(alpha)
-        out[e] = 1.0 / (self._w[a] + self._w[q] + alpha[e])
-        return out.contiguous()
+    def _inverse_denominator(self, h: float) -> torch.Tensor:
+        """(E, B) 1 / (w_a + w_q + compliance / h^2) of every constraint (0 if both pinned);
+        cached per substep length (the materials reset the cache)."""
+        if self._inv_denom is None or self._inv_denom[0] != h:
+            a, q, e = (self._table[:, i].long() for i in range(3))
+            out = torch.zeros_like(self._compliance)
+            out[e] = 1.0 / (self._w[a] + self._w[q] + self._compliance[e] / (h * h))
+            self._inv_denom = (h, out.contiguous())
+        return self._inv_denom[1]
 
     @property
     def batch_size(self) -> int:
@@ -344,13 +348,12 @@ class ClothSolver:
         grasp0, grasp1 = pinned_grid(grasp_from), pinned_grid(grasp_to)
         a, b, r = colliders._component_major()
         capsules = torch.cat([a, b, r[None]]).contiguous()  # (7, C, B)
-        alpha = self._compliance / (h * h)
         if self.backend == "native":
             lib, ptr = native.kernels(), native.ptr
             decay = torch.exp(-self.damping * h).contiguous()
             origin0, origin1 = gripper_from.T.contiguous(), gripper_to.T.contiguous()
             scratch, origin = torch.empty_like(xs), torch.empty_like(origin0)
-            inv_denom = self._inverse_denominator(alpha)
+            inv_denom = self._inverse_denominator(h)
             lib.xpbd_step(
                 V, B, len(self._table), ptr(self._table), ptr(inv_denom),
                 ptr(self._rest), ptr(self._w), ptr(self._free), ptr(grasp0), ptr(grasp1),
@@ -363,9 +366,8 @@ class ClothSolver:
                 s = k / n
                 target = grasp0 + s * (grasp1 - grasp0)
                 origin = (gripper_from + s * (gripper_to - gripper_from)).T
-                xs, vs = _torch_substep(
-                    self, xs, vs, target, origin, h, alpha[:, None], capsules, contact, react
-                )
+                alpha = (self._compliance / (h * h))[:, None]
+                xs, vs = _torch_substep(self, xs, vs, target, origin, h, alpha, capsules, contact, react)
         contact, diverged = _finish(xs, vs, contact, capsules, self.mass / (n * h * h), self._limits)
 
         def to_mesh(t: torch.Tensor) -> torch.Tensor:  # (V, 3, B) grid -> (V, B, 3) mesh order
