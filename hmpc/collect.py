@@ -34,14 +34,17 @@ from pathlib import Path
 from typing import Any
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import Transform
 from tqdm.auto import tqdm
 
 from hmpc import keys
 from hmpc.candidates import CandidateSet
-from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.controller import DecisionPolicy
+from hmpc.envs import DressingConfig
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.rollout import make_env, run_episodes
 
 COLLECT_KEYS = {
     "out_dir",
@@ -64,31 +67,33 @@ EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF
 RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
 
 
-class RandomDecisionPolicy:
-    """Draws a new random action every ``hold`` steps and repeats it in between."""
+class RandomDecisionPolicy(DecisionPolicy):
+    """Draws a new random action every ``hold`` steps and repeats it in between (no monitor:
+    collection keeps the forces past the controller's stop).
+
+    Example:
+        >>> candidates = torch.tensor([[0.1, 0.0, 0.0, 0.0]])
+        >>> cfg = {"candidate_fraction": 1.0, "perturbation": 0.0,
+        ...        "uniform_low": [0.0] * 4, "uniform_high": [0.0] * 4}
+        >>> policy = RandomDecisionPolicy(candidates, cfg, torch.Generator().manual_seed(0))
+        >>> policy.draw(2).tolist()
+        [[0.10000000149011612, 0.0, 0.0, 0.0], [0.10000000149011612, 0.0, 0.0, 0.0]]
+    """
 
     def __init__(
         self,
         candidates: torch.Tensor,
         cfg: dict[str, Any],
-        batch: int,
         generator: torch.Generator,
         hold: int = keys.STEPS_PER_DECISION,
     ):
-        self.candidates, self.cfg, self.batch, self.g, self.hold = (
-            candidates,
-            cfg,
-            batch,
-            generator,
-            hold,
-        )
+        super().__init__(None, hold)
+        self.candidates, self.cfg, self.g = candidates, cfg, generator
         self.low = torch.tensor(cfg["uniform_low"])
         self.high = torch.tensor(cfg["uniform_high"])
-        self.t = 0
-        self.action = torch.zeros(batch, keys.ACTION_DIM)
 
-    def draw(self) -> torch.Tensor:
-        n = self.batch
+    def draw(self, n: int) -> torch.Tensor:
+        """n new random actions (B, 4)."""
         pick = torch.randint(len(self.candidates), (n,), generator=self.g)
         cand = self.candidates[pick] + self.cfg["perturbation"] * torch.randn(
             n, keys.ACTION_DIM, generator=self.g
@@ -99,11 +104,21 @@ class RandomDecisionPolicy:
         a[:, 0] = a[:, 0].clamp_min(0.0)  # the +X hemisphere, like the planner's set
         return a
 
-    def __call__(self) -> torch.Tensor:
-        if self.t % self.hold == 0:
-            self.action = self.draw()
-        self.t += 1
-        return self.action
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        return self.draw(x.shape[0])
+
+
+class FixedLengthTrials(Transform):
+    """Collection trials run a fixed number of steps whatever happens: ``done`` is cleared, so
+    ``env.rollout`` neither stops nor resets; the flags that would have ended a trial stay in
+    the data (and mark it invalid)."""
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for key in ("done", "terminated", "truncated"):
+            next_tensordict.set(key, torch.zeros_like(next_tensordict.get(key)))
+        return next_tensordict
 
 
 def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
@@ -116,31 +131,27 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     env_cfg = DressingConfig.from_dict(
         {"scenario": "random", "randomize_participant": True, **cfg.get("env", {})}
     )
-    env = DressingEnv(env_cfg, batch_size=n, device=cfg["device"], seed=seed)
     generator = torch.Generator().manual_seed(seed)
     candidates = CandidateSet.from_config(cfg["candidates"]).actions
-    policy = RandomDecisionPolicy(candidates, cfg, n, generator)
-    T = cfg["steps"]
-    rec: dict[str, list[torch.Tensor]] = {k: [] for k in (*RECORDED, keys.ACTION)}
-    reason = torch.full((n,), -1)  # index into EXCLUSION_REASONS of what ended the trial early
-    td = env.reset()
+    policy = RandomDecisionPolicy(candidates, cfg, generator)
+    env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"], progress=False)
+    env.append_transform(FixedLengthTrials())
     t0 = time.perf_counter()
-    for _ in range(T):
-        action = policy()
-        for k in RECORDED:
-            rec[k].append(td[k].cpu())
-        rec[keys.ACTION].append(action)
-        td[keys.ACTION] = action.to(env.device)
-        td = env.step(td)["next"]
-        # The env keeps stepping a finished trial; only what ended it first counts.
-        for i, r in enumerate(EXCLUSION_REASONS):
-            reason[(reason < 0) & td[r][:, 0].cpu()] = i
+    rollout = run_episodes(env, policy, cfg["steps"], until_done=False).cpu()
     wall = time.perf_counter() - t0
-    data = TensorDict({k: torch.stack(v, 1) for k, v in rec.items()}, batch_size=[n])
+    # What ended each trial first (index into EXCLUSION_REASONS; -1: nothing): the env keeps
+    # stepping a finished trial, and only the first reason counts.
+    first = torch.stack(
+        [_first_step(rollout["next", r][..., 0]) for r in EXCLUSION_REASONS], -1
+    )  # (n, reasons)
+    reached = first.amin(-1)
+    reason = torch.where(reached < cfg["steps"], first.argmin(-1), -1)
+    data = TensorDict({k: rollout[k].clone() for k in (*RECORDED, keys.ACTION)}, batch_size=[n])
     data[keys.VALID] = reason < 0
     data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
+    participants = env.base_env.participants
     data[keys.ANTHROPOMETRY] = torch.tensor(
-        [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in env.participants],
+        [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in participants],
         dtype=torch.float32,
     )
     if tmp.exists():
@@ -150,16 +161,23 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         "chunk": index,
         "seed": seed,
         "trials": n,
-        "steps": T,
+        "steps": cfg["steps"],
         "wall_s": wall,
         "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
         "env": dataclasses.asdict(env_cfg),
-        "participants": [dataclasses.asdict(p) for p in env.participants],
+        "participants": [dataclasses.asdict(p) for p in participants],
         **provenance(),
     }
     (tmp / "collection.json").write_text(json.dumps(meta, indent=1))
     os.replace(tmp, final)
     return meta
+
+
+def _first_step(flag: torch.Tensor) -> torch.Tensor:
+    """(n,) first step at which a (n, T) flag is set; T where it never is."""
+    steps = flag.shape[-1]
+    index = torch.arange(steps).expand_as(flag)
+    return torch.where(flag, index, steps).amin(-1)
 
 
 def provenance() -> dict[str, Any]:

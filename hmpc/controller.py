@@ -1,12 +1,21 @@
-"""Algorithm 1 (deep haptic MPC) as a 100 Hz ``step(measurement) -> action`` controller.
+"""Algorithm 1 (deep haptic MPC) as a TorchRL policy, and a 100 Hz robot-loop wrapper.
 
-Every 10 ms :class:`HapticMPCController` feeds the measurement to the estimator F; every
-``replan_every`` (20) steps it asks its planner for a new action, commits the predictor state
-of that action and holds it until the next decision. A :class:`SafetyMonitor`, which looks at
-measurements only, has the last word: once the end-effector force exceeds 10 N or the gripper
-leaves the workspace box, the env's action is zero for good (latched).
+:class:`HapticMPCPolicy` reads ``measurement`` and writes ``action``: every 10 ms it feeds the
+measurement to the estimator F; every ``replan_every`` (20) steps it asks its planner for a new
+action, commits the predictor state of that action and holds it until the next decision. A
+:class:`SafetyMonitor`, which looks at measurements only, has the last word: once the
+end-effector force exceeds 10 N or the gripper leaves the workspace box, the action is zero for
+good (latched).
 
-Usage from a robot loop (B = 1; ``robot`` stands for your driver)::
+Its recurrent state (F and G's ``h, c``) and its hold state (held action, step clock, safety
+latch) travel in the tensordict, as for torchrl's ``LSTMModule``: read at the root, written
+under ``("next", key)``; ``is_init`` (torchrl's ``InitTracker``) starts a new trial per env,
+and :meth:`DecisionPolicy.make_tensordict_primer` declares the state to the env. Then
+``env.rollout(n, policy)``, ``Collector(env, policy, ...)`` and a ``ParallelEnv`` run it
+unchanged (see :func:`hmpc.envs.make_env`).
+
+Usage from a robot loop (B = 1; ``robot`` stands for your driver), through
+:class:`StepController`, a thin wrapper that keeps the state between calls::
 
     controller = HapticMPCController.from_recipe("recipes/mpc.yaml")  # loads F and G
     controller.reset()
@@ -27,23 +36,36 @@ from enum import IntEnum
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
+from torchrl.data import Bounded, Composite, Unbounded
+from torchrl.envs import TensorDictPrimer
 from torchrl.modules.planners import MPCPlannerBase
 
 from hmpc.candidates import CandidateSet
 from hmpc.cost import HapticCost
 from hmpc.keys import (
+    ACTION,
     ACTION_DIM,
+    CANDIDATE_COST,
+    CANDIDATE_INDEX,
+    DECIDED,
+    ESTIMATED_FORCE_MAP,
     FORCE,
+    HELD_ACTION,
+    IS_INIT,
     MEAS_DIM,
     MEASUREMENT,
     MODEL_STATE,
+    POLICY_STEP,
     POS,
     STEPS_PER_DECISION,
+    STOP_CAUSE,
+    STOPPED,
 )
 from hmpc.model_env import HapticModelEnv, action_spec
-from hmpc.planner import Plan, build_planner, chains_decisions, plan_decision
+from hmpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
 from hmpc.recipe_yaml import parse_yaml
 
 _RECIPE_SECTIONS = ("planner", "horizon_steps", "replan_every", "cost", "candidates", "safety")
@@ -82,7 +104,7 @@ def load_model(checkpoints: Mapping | None) -> nn.Module:
 
 
 class StopCause(IntEnum):
-    """Why the safety monitor halted an env (``SafetyMonitor.cause``)."""
+    """Why the safety monitor halted an env (``STOP_CAUSE``)."""
 
     NONE = 0
     FORCE = 1  # |F| at the end effector above max_force
@@ -90,42 +112,28 @@ class StopCause(IntEnum):
     INVALID = 3  # the measurement was not finite
 
 
-def as_measurement(
-    measurement: torch.Tensor, batch_size: int, device: torch.device
-) -> tuple[torch.Tensor, bool]:
-    """(B, 13) float32 on ``device``, and whether the caller passed a single (13,) row."""
-    x = torch.as_tensor(measurement, dtype=torch.float32, device=device)
-    single = x.shape == (MEAS_DIM,) and batch_size == 1
-    if not single and x.shape != (batch_size, MEAS_DIM):
-        raise ValueError(
-            f"measurement must have shape ({batch_size}, {MEAS_DIM})"
-            + (f" or ({MEAS_DIM},)" if batch_size == 1 else "")
-            + f", got {tuple(x.shape)}"
-        )
-    return (x.unsqueeze(0) if single else x), single
-
-
-class SafetyMonitor:
+class SafetyMonitor(nn.Module):
     """Halts an env on measurements alone: end-effector force or gripper position out of bounds.
 
-    The verdict is latched per env until :meth:`reset` (a new trial): nothing a planner
-    returns can clear it, and :meth:`apply` zeroes the action of every tripped env. It holds
-    no reference to any model.
+    Stateless: the latch (``stopped``, ``cause``) is passed in and returned, so that it can
+    travel in a tensordict. Once tripped, nothing a planner returns can clear it (only a new
+    trial does), and :meth:`gate` zeroes the action of every tripped env. It holds no
+    reference to any model.
 
     Args:
         max_force: limit on ``|F|`` (the measurement's force channels) [N].
         workspace_low, workspace_high: the box the gripper position must stay in [m, torso frame].
-        batch_size: number of envs B.
 
     Example:
-        >>> monitor = SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3, batch_size=2)
+        >>> monitor = SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3)
         >>> x = torch.zeros(2, 13)
         >>> x[1, 7] = 12.0  # 12 N along X on env 1
-        >>> monitor.check(x).tolist()
-        [False, True]
-        >>> monitor.apply(torch.full((2, 4), 0.1))[:, 0].tolist()
+        >>> stopped, cause = monitor.check(x, *monitor.initial_latch(2))
+        >>> stopped[:, 0].tolist(), cause[:, 0].tolist()
+        ([False, True], [0, 1])
+        >>> monitor.gate(torch.full((2, 4), 0.1), stopped)[:, 0].tolist()
         [0.10000000149011612, 0.0]
-        >>> monitor.check(torch.zeros(2, 13)).tolist()  # latched
+        >>> monitor.check(torch.zeros(2, 13), stopped, cause)[0][:, 0].tolist()  # latched
         [False, True]
     """
 
@@ -134,9 +142,9 @@ class SafetyMonitor:
         max_force: float,
         workspace_low: Sequence[float],
         workspace_high: Sequence[float],
-        batch_size: int = 1,
         device: torch.device | str = "cpu",
     ) -> None:
+        super().__init__()
         if not 0 < max_force < float("inf"):
             raise ValueError(f"max_force must be a positive number of newtons, got {max_force!r}")
         low = torch.as_tensor(workspace_low, dtype=torch.float32, device=device)
@@ -146,75 +154,52 @@ class SafetyMonitor:
         if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (low < high).all()):
             raise ValueError(f"workspace box needs finite low < high, got {low} and {high}")
         self.max_force = float(max_force)
-        self.workspace_low = low
-        self.workspace_high = high
-        self.device = torch.device(device)
-        self.reset(batch_size)
+        self.register_buffer("workspace_low", low)
+        self.register_buffer("workspace_high", high)
 
     @classmethod
-    def from_config(
-        cls, config: Mapping, batch_size: int = 1, device: torch.device | str = "cpu"
-    ) -> SafetyMonitor:
+    def from_config(cls, config: Mapping, device: torch.device | str = "cpu") -> SafetyMonitor:
         """Builds the monitor from the ``safety`` section of ``recipes/mpc.yaml``."""
         expected = {"max_force", "workspace_low", "workspace_high"}
         if set(config) != expected:
             raise ValueError(
                 f"safety section needs exactly {sorted(expected)}, got {sorted(config)}"
             )
-        return cls(**config, batch_size=batch_size, device=device)
+        return cls(**config, device=device)
 
-    @property
-    def batch_size(self) -> int:
-        return self._tripped.shape[0]
+    def initial_latch(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """``stopped`` (B, 1) False and ``cause`` (B, 1) ``StopCause.NONE`` for new trials."""
+        device = self.workspace_low.device
+        return (
+            torch.zeros(batch_size, 1, dtype=torch.bool, device=device),
+            torch.zeros(batch_size, 1, dtype=torch.long, device=device),
+        )
 
-    @property
-    def tripped(self) -> torch.Tensor:
-        """(B,) bool, True for every env that has been halted (a copy)."""
-        return self._tripped.clone()
-
-    @property
-    def cause(self) -> torch.Tensor:
-        """(B,) int64 :class:`StopCause` of each env's first trip (a copy)."""
-        return self._cause.clone()
-
-    def reset(self, batch_size: int | None = None) -> None:
-        """Clears the latch for a new trial (the only way to clear it)."""
-        n = self.batch_size if batch_size is None else int(batch_size)
-        if n < 1:
-            raise ValueError(f"batch_size must be >= 1, got {n}")
-        self._tripped = torch.zeros(n, dtype=torch.bool, device=self.device)
-        self._cause = torch.zeros(n, dtype=torch.long, device=self.device)
-
-    def check(self, measurement: torch.Tensor) -> torch.Tensor:
-        """Updates the latch from a (B, 13) measurement and returns it, (B,) bool.
-
-        A non-finite measurement trips its env (``StopCause.INVALID``), then raises
-        ``ValueError``: a broken sensor must not be mistaken for a quiet one.
-        """
-        x, _ = as_measurement(measurement, self.batch_size, self.device)
-        invalid = ~torch.isfinite(x).all(dim=-1)
-        force = x[:, FORCE].norm(dim=-1) > self.max_force
+    def check(
+        self, measurement: torch.Tensor, stopped: torch.Tensor, cause: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """The latch (B, 1) after a (B, 13) measurement; a non-finite row trips ``INVALID``."""
+        x = measurement
+        invalid = ~torch.isfinite(x).all(dim=-1, keepdim=True)
+        force = x[:, FORCE].norm(dim=-1, keepdim=True) > self.max_force
         position = x[:, POS]
-        outside = ((position < self.workspace_low) | (position > self.workspace_high)).any(-1)
-        for cause, hit in (
+        outside = ((position < self.workspace_low) | (position > self.workspace_high)).any(
+            -1, keepdim=True
+        )
+        stopped, cause = stopped.clone(), cause.clone()
+        for reason, hit in (
             (StopCause.INVALID, invalid),
             (StopCause.FORCE, force & ~invalid),
             (StopCause.WORKSPACE, outside & ~invalid),
         ):
-            new = hit & ~self._tripped
-            self._cause[new] = int(cause)
-            self._tripped |= new
-        if invalid.any():
-            rows = invalid.nonzero().flatten().tolist()
-            raise ValueError(f"measurement contains NaN or inf (envs {rows}); halted them")
-        return self.tripped
+            new = hit & ~stopped
+            cause[new] = int(reason)
+            stopped |= new
+        return stopped, cause
 
-    def apply(self, action: torch.Tensor) -> torch.Tensor:
-        """The action with every tripped env's row set to zero, (B, 4)."""
-        expected = (self.batch_size, ACTION_DIM)
-        if action.shape != expected:
-            raise ValueError(f"action must have shape {expected}, got {tuple(action.shape)}")
-        return torch.where(self._tripped.unsqueeze(-1), torch.zeros_like(action), action)
+    def gate(self, action: torch.Tensor, stopped: torch.Tensor) -> torch.Tensor:
+        """The action (B, 4) with every stopped env's row set to zero."""
+        return torch.where(stopped, torch.zeros_like(action), action)
 
 
 def check_replan_every(replan_every: int) -> int:
@@ -224,46 +209,138 @@ def check_replan_every(replan_every: int) -> int:
     return replan_every
 
 
-class SafetyGatedController:
-    """What every controller here shares: a step counter and a :class:`SafetyMonitor` that
-    checks each measurement before, and zeroes the action after, whatever decides it."""
+class DecisionPolicy(TensorDictModuleBase):
+    """Algorithm 1's timing for any decision rule, as a TorchRL policy.
 
-    def __init__(self, safety: SafetyMonitor) -> None:
+    Every step: reset the state of envs whose ``is_init`` is set, check the measurement with the
+    safety monitor, :meth:`observe` it (e.g. the estimator), and where the env's step clock is
+    a multiple of ``replan_every`` :meth:`decide` a new action; hold it otherwise. The monitor
+    gates the action last. Subclasses implement :meth:`decide` (and may extend
+    :meth:`observe` and :meth:`state_spec`).
+
+    Reads ``measurement``, ``is_init`` and the state keys (:meth:`state_spec`) at the root;
+    writes ``action``, ``decided`` and the advanced state under ``("next", key)``. Envs whose
+    measurement is not finite are halted (``StopCause.INVALID``); the models never see it.
+
+    Args:
+        safety: the monitor; ``None`` for policies that run unguarded (data collection).
+        replan_every: ``tau_p``, env steps between decisions.
+        **parts: attributes a subclass's :meth:`state_spec` needs (e.g. its planner).
+    """
+
+    def __init__(
+        self, safety: SafetyMonitor | None, replan_every: int = STEPS_PER_DECISION, **parts
+    ) -> None:
+        super().__init__()
+        for name, part in parts.items():
+            setattr(self, name, part)
         self.safety = safety
-        self.reset()
+        self.replan_every = check_replan_every(replan_every)
+        self.state_keys = list(self.state_spec().keys())
+        self.in_keys = [MEASUREMENT, IS_INIT, *self.state_keys]
+        self.out_keys = [ACTION, DECIDED, *(("next", key) for key in self.state_keys)]
 
-    @property
-    def stopped(self) -> torch.Tensor:
-        """(B,) bool: the safety monitor halted these envs (their action is zero)."""
-        return self.safety.tripped
+    # --- the state it carries ----------------------------------------------------------------
+    def state_spec(self) -> Composite:
+        """Specs of the state entries of one env (no batch dims)."""
+        return Composite(
+            {
+                HELD_ACTION: Unbounded(shape=(ACTION_DIM,), dtype=torch.float32),
+                POLICY_STEP: Unbounded(shape=(1,), dtype=torch.int64),
+                STOPPED: Bounded(low=0, high=1, shape=(1,), dtype=torch.bool),
+                STOP_CAUSE: Unbounded(shape=(1,), dtype=torch.int64),
+            }
+        )
 
-    @property
-    def t(self) -> int:
-        """Env steps taken since :meth:`reset`."""
-        return self._t
+    def initial_state(self, batch_size: int) -> TensorDict:
+        """The state of ``batch_size`` new trials."""
+        return self.state_spec().expand(batch_size).zero()
 
-    def reset(self, batch_size: int | None = None) -> None:
-        """Starts new trials: step 0, safety latch cleared."""
-        self.safety.reset(batch_size)
-        self._t = 0
+    def make_tensordict_primer(self) -> TensorDictPrimer:
+        """The transform that declares (and zeroes at reset) this policy's state in an env."""
+        return TensorDictPrimer(self.state_spec(), expand_specs=True)
+
+    # --- one step ----------------------------------------------------------------------------
+    def observe(self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor) -> None:
+        """Per-step work before the decision (updates ``state`` in place); none by default."""
+
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        """The new (B, 4) action; rows outside ``due`` (B,) are discarded."""
+        raise NotImplementedError
+
+    @torch.no_grad()
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        batch = tensordict.batch_size[0]
+        fresh = tensordict.get(IS_INIT).reshape(batch)
+        state = tensordict.select(*self.state_keys).clone(recurse=False)
+        if fresh.any():
+            state = state.where(~fresh, self.initial_state(batch).to(state.device))
+        x = tensordict.get(MEASUREMENT)
+        finite = torch.isfinite(x).all(-1, keepdim=True)
+        stopped, cause = state[STOPPED], state[STOP_CAUSE]
+        if self.safety is not None:
+            stopped, cause = self.safety.check(x, stopped, cause)
+        x = torch.where(finite, x, torch.zeros_like(x))  # halted anyway; the models never see it
+        self.observe(tensordict, state, x)
+        due = state[POLICY_STEP].reshape(batch) % self.replan_every == 0
+        held = state[HELD_ACTION]
+        if due.any():
+            action = self.decide(tensordict, state, x, due)
+            if not torch.isfinite(action[due]).all():
+                raise ValueError("the decision rule returned a non-finite action")
+            held = torch.where(due[:, None], action.to(held), held)
+        state.update(
+            {
+                HELD_ACTION: held,
+                POLICY_STEP: state[POLICY_STEP] + 1,
+                STOPPED: stopped,
+                STOP_CAUSE: cause,
+            }
+        )
+        action = held if self.safety is None else self.safety.gate(held, stopped)
+        tensordict.set(ACTION, action)
+        tensordict.set(DECIDED, due[:, None])
+        for key in self.state_keys:
+            tensordict.set(("next", key), state[key])
+        return tensordict
 
 
-class HapticMPCController(SafetyGatedController):
+def _spec_of(td: TensorDictBase) -> Composite:
+    """Unbatched specs of a (1,)-batched tensordict's entries (e.g. a model's initial state)."""
+    out = Composite()
+    for key, value in td.items():
+        if isinstance(value, TensorDictBase):
+            out[key] = _spec_of(value)
+        else:
+            out[key] = Unbounded(shape=value.shape[1:], dtype=value.dtype)
+    return out
+
+
+class HapticMPCPolicy(DecisionPolicy):
     """Algorithm 1: estimate every step, replan every ``replan_every`` steps, safety last.
+
+    Besides the hold state it carries ``model_state`` (F and G's recurrent states, batch
+    ``(B,)``) and the latest decision's ``candidate_index`` and ``candidate_cost`` (J of every
+    scored candidate); every step it writes F's ``estimated_force_map``.
 
     Args:
         planner: a planner on a :class:`~hmpc.model_env.HapticModelEnv` (``FixedSetPlanner``,
             or torchrl's ``CEMPlanner`` / ``MPPIPlanner``); the env's model is F o G.
-        safety: the monitor; its ``batch_size`` is the controller's number of envs B.
+        safety: the monitor.
         replan_every: ``tau_p``, env steps between decisions.
 
     Example:
+        >>> from hmpc.envs import DressingConfig
+        >>> from hmpc.rollout import make_env
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
         >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
-        >>> controller = HapticMPCController.from_recipe("recipes/mpc.yaml", model=model)
-        >>> actions = [controller.step(torch.zeros(13)) for _ in range(40)]
-        >>> actions[0].shape, controller.decisions, bool(controller.stopped.any())
-        (torch.Size([4]), 2, False)
+        >>> policy = HapticMPCPolicy.from_recipe("recipes/mpc.yaml", model=model)
+        >>> env = make_env(DressingConfig(scenario="catch"), policy, batch_size=2)
+        >>> rollout = env.rollout(3, policy)
+        >>> rollout[ACTION].shape, rollout[DECIDED][:, :, 0].tolist()
+        (torch.Size([2, 3, 4]), [[True, False, False], [True, False, False]])
     """
 
     def __init__(
@@ -274,14 +351,13 @@ class HapticMPCController(SafetyGatedController):
     ) -> None:
         if not isinstance(planner.env, HapticModelEnv):
             raise TypeError(f"planner must plan on a HapticModelEnv, got {type(planner.env)}")
-        self.planner = planner
-        self.replan_every = check_replan_every(replan_every)
-        super().__init__(safety)
+        super().__init__(safety, replan_every, planner=planner)
+        self.out_keys = [*self.out_keys, ESTIMATED_FORCE_MAP]
 
     @classmethod
     def from_recipe(
-        cls, recipe: Mapping | str | Path, model: nn.Module | None = None, batch_size: int = 1
-    ) -> HapticMPCController:
+        cls, recipe: Mapping | str | Path, model: nn.Module | None = None
+    ) -> HapticMPCPolicy:
         """Cost, candidates, planner, timing and safety from ``recipes/mpc.yaml``.
 
         ``model`` defaults to the recipe's checkpoints (``FileNotFoundError`` if missing).
@@ -296,7 +372,7 @@ class HapticMPCController(SafetyGatedController):
             advance_estimator=chains_decisions(recipe),
         )
         planner = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]))
-        safety = SafetyMonitor.from_config(recipe["safety"], batch_size, env.device)
+        safety = SafetyMonitor.from_config(recipe["safety"], env.device)
         return cls(planner, safety, recipe["replan_every"])
 
     @property
@@ -304,97 +380,195 @@ class HapticMPCController(SafetyGatedController):
         return self.planner.env
 
     @property
-    def decisions(self) -> int:
-        """Planner calls since :meth:`reset`."""
-        return self._decisions
+    def model(self) -> nn.Module:
+        return self.planner.env.model
 
-    @property
-    def state(self) -> TensorDict:
-        """The model's recurrent state after the latest step (batch ``(B,)``)."""
-        return self._state
+    def state_spec(self) -> Composite:
+        spec = super().state_spec()
+        scored = len(self.planner.candidates) if isinstance(self.planner, FixedSetPlanner) else 1
+        spec[MODEL_STATE] = _spec_of(self.model.initial_state(1))
+        spec[CANDIDATE_INDEX] = Unbounded(shape=(), dtype=torch.int64)
+        spec[CANDIDATE_COST] = Unbounded(shape=(scored,), dtype=torch.float32)
+        return spec
 
-    @property
-    def force_map(self) -> torch.Tensor | None:
-        """(B, 37) the estimator's force map for the latest measurement."""
-        return self._force_map
+    def initial_state(self, batch_size: int) -> TensorDict:
+        state = super().initial_state(batch_size)
+        state[MODEL_STATE] = self.model.initial_state(batch_size)
+        return state
 
-    @property
-    def last_plan(self) -> Plan | None:
-        """The latest decision: chosen action and index, every candidate's cost, the forecast."""
-        return self._plan
+    def observe(self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor) -> None:
+        force_map, state[MODEL_STATE] = self.model.estimate(x, state[MODEL_STATE])
+        tensordict.set(ESTIMATED_FORCE_MAP, force_map)
 
-    def reset(self, batch_size: int | None = None) -> None:
-        """Starts new trials: fresh recurrent state, step 0, safety latch cleared."""
-        super().reset(batch_size)
-        self._state = self.env.model.initial_state(self.safety.batch_size)
-        self._decisions = 0
-        self._action = torch.zeros(self.safety.batch_size, ACTION_DIM, device=self.env.device)
-        self._force_map = None
-        self._plan = None
-
-    @torch.inference_mode()
-    def step(self, measurement: torch.Tensor) -> torch.Tensor:
-        """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
-        x, single = as_measurement(measurement, self.safety.batch_size, self.env.device)
-        self.safety.check(x)
-        model = self.env.model
-        self._force_map, self._state = model.estimate(x, self._state)
-        if self._t % self.replan_every == 0:
-            self._replan(x)
-        self._t += 1
-        action = self.safety.apply(self._action)
-        return action[0] if single else action
-
-    def _replan(self, x: torch.Tensor) -> None:
-        td = TensorDict(
-            {MEASUREMENT: x.clone(), MODEL_STATE: self._state},
-            batch_size=[self.safety.batch_size],
-            device=self.env.device,
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        batch = x.shape[0]
+        view = TensorDict(
+            {MEASUREMENT: x.clone(), MODEL_STATE: state[MODEL_STATE]},
+            batch_size=[batch],
+            device=x.device,
         )
-        plan = plan_decision(self.planner, td)
-        if not torch.isfinite(plan.action).all():
-            raise ValueError("the planner returned a non-finite action")
-        self._state = self.env.model.commit(self._state, plan.forecast, plan.index)
+        plan = plan_decision(self.planner, view)
+        committed = self.model.commit(state[MODEL_STATE], plan.forecast, plan.index)
+        state[MODEL_STATE] = committed.where(due, state[MODEL_STATE])
+        state[CANDIDATE_INDEX] = torch.where(due, plan.index, state[CANDIDATE_INDEX])
+        state[CANDIDATE_COST] = torch.where(due[:, None], plan.costs, state[CANDIDATE_COST])
         # Clamped to the action box (vx >= 0 included) whatever the planner returns.
-        self._action = self.env.action_spec.project(plan.action.detach().clone())
-        self._plan = plan
-        self._decisions += 1
+        return self.env.action_spec.project(plan.action.detach().clone())
 
 
-class StraightLineController(SafetyGatedController):
+class StraightLinePolicy(DecisionPolicy):
     """Baseline: one constant action (default 0.1 m/s along +X), behind the same safety monitor.
 
     Example:
-        >>> monitor = SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3)
-        >>> controller = StraightLineController(monitor)
-        >>> controller.step(torch.zeros(13)).tolist()
-        [0.10000000149011612, 0.0, 0.0, 0.0]
+        >>> policy = StraightLinePolicy(SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3))
+        >>> td = policy.initial_state(1).update(
+        ...     {MEASUREMENT: torch.zeros(1, 13), IS_INIT: torch.ones(1, 1, dtype=torch.bool)})
+        >>> policy(td)[ACTION].tolist()
+        [[0.10000000149011612, 0.0, 0.0, 0.0]]
     """
 
     def __init__(
-        self, safety: SafetyMonitor, action: Sequence[float] = (0.1, 0.0, 0.0, 0.0)
+        self,
+        safety: SafetyMonitor,
+        action: Sequence[float] = (0.1, 0.0, 0.0, 0.0),
+        replan_every: int = STEPS_PER_DECISION,
     ) -> None:
-        constant = torch.as_tensor(action, dtype=torch.float32, device=safety.device)
-        if not action_spec(safety.device).is_in(constant):
+        constant = torch.as_tensor(action, dtype=torch.float32)
+        if not action_spec().is_in(constant):
             raise ValueError(f"action {list(action)} is outside the action bounds (vx >= 0 ...)")
-        self.constant = constant
-        super().__init__(safety)
+        super().__init__(safety, replan_every, constant=constant)
 
     @classmethod
-    def from_recipe(
-        cls, recipe: Mapping | str | Path, batch_size: int = 1
-    ) -> StraightLineController:
+    def from_recipe(cls, recipe: Mapping | str | Path) -> StraightLinePolicy:
         """The ``straight_line`` action and the ``safety`` section of ``recipes/mpc.yaml``."""
         recipe = load_recipe(recipe)
         action = (recipe.get("straight_line") or {}).get("action")
         if action is None:
             raise ValueError("MPC recipe is missing straight_line.action")
-        return cls(SafetyMonitor.from_config(recipe["safety"], batch_size), action)
+        return cls(SafetyMonitor.from_config(recipe["safety"]), action, recipe["replan_every"])
+
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        return self.constant.expand(x.shape[0], ACTION_DIM)
+
+
+class StepController:
+    """Drives a :class:`DecisionPolicy` one 10 ms tick at a time (a robot loop), keeping its
+    state between calls: ``step(measurement) -> action``.
+
+    Example:
+        >>> controller = StepController(StraightLinePolicy(SafetyMonitor(10.0, [-1.0] * 3,
+        ...                                                               [1.0] * 3)))
+        >>> controller.step(torch.zeros(13)).tolist()
+        [0.10000000149011612, 0.0, 0.0, 0.0]
+        >>> x = torch.zeros(13)
+        >>> x[7] = 11.0  # 11 N: the monitor halts, latched until reset()
+        >>> controller.step(x).tolist(), controller.step(torch.zeros(13)).tolist()
+        ([0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])
+    """
+
+    def __init__(self, policy: DecisionPolicy, batch_size: int = 1) -> None:
+        self.policy = policy
+        self.reset(batch_size)
+
+    def reset(self, batch_size: int | None = None) -> None:
+        """Starts new trials: fresh state, step 0, safety latch cleared."""
+        n = self.batch_size if batch_size is None else int(batch_size)
+        if n < 1:
+            raise ValueError(f"batch_size must be >= 1, got {n}")
+        self.batch_size = n
+        self._td = self.policy.initial_state(n)
+        self._td[IS_INIT] = torch.ones(n, 1, dtype=torch.bool)
+        self._t = 0
+        self._decisions = 0
+        self._last: TensorDictBase | None = None
+
+    @property
+    def t(self) -> int:
+        """Env steps taken since :meth:`reset`."""
+        return self._t
+
+    @property
+    def decisions(self) -> int:
+        """Steps at which the policy decided, since :meth:`reset`."""
+        return self._decisions
+
+    @property
+    def stopped(self) -> torch.Tensor:
+        """(B,) bool: the safety monitor halted these envs (their action is zero)."""
+        return self._td[STOPPED][:, 0].clone()
+
+    @property
+    def cause(self) -> torch.Tensor:
+        """(B,) int64 :class:`StopCause` of each env's first trip."""
+        return self._td[STOP_CAUSE][:, 0].clone()
+
+    @property
+    def last(self) -> TensorDictBase | None:
+        """Everything the policy read and wrote at the latest step (a tensordict)."""
+        return self._last
 
     def step(self, measurement: torch.Tensor) -> torch.Tensor:
-        """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
-        x, single = as_measurement(measurement, self.safety.batch_size, self.safety.device)
-        self.safety.check(x)
+        """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,).
+
+        A non-finite measurement halts its env, then raises ``ValueError``: a broken sensor
+        must not be mistaken for a quiet one.
+        """
+        x = torch.as_tensor(measurement, dtype=torch.float32)
+        single = x.shape == (MEAS_DIM,) and self.batch_size == 1
+        if not single and x.shape != (self.batch_size, MEAS_DIM):
+            raise ValueError(
+                f"measurement must have shape ({self.batch_size}, {MEAS_DIM})"
+                + (f" or ({MEAS_DIM},)" if self.batch_size == 1 else "")
+                + f", got {tuple(x.shape)}"
+            )
+        td = self._td.clone(recurse=False).set(MEASUREMENT, x.reshape(self.batch_size, MEAS_DIM))
+        out = self.policy(td)
+        self._last = out
+        self._td = out.get("next").select(*self.policy.state_keys)
+        self._td[IS_INIT] = torch.zeros(self.batch_size, 1, dtype=torch.bool)
         self._t += 1
-        action = self.safety.apply(self.constant.expand(self.safety.batch_size, ACTION_DIM))
+        self._decisions += int(out[DECIDED].any())
+        if not torch.isfinite(x).all():
+            rows = (~torch.isfinite(x.reshape(self.batch_size, -1)).all(-1)).nonzero().flatten()
+            raise ValueError(f"measurement contains NaN or inf (envs {rows.tolist()}); halted them")
+        action = out[ACTION]
         return action[0] if single else action
+
+
+class HapticMPCController(StepController):
+    """The robot-loop API of :class:`HapticMPCPolicy`: ``step(measurement) -> action``.
+
+    Example:
+        >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
+        >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
+        >>> controller = HapticMPCController.from_recipe("recipes/mpc.yaml", model=model)
+        >>> actions = [controller.step(torch.zeros(13)) for _ in range(40)]
+        >>> actions[0].shape, controller.decisions, bool(controller.stopped.any())
+        (torch.Size([4]), 2, False)
+    """
+
+    policy: HapticMPCPolicy
+
+    @classmethod
+    def from_recipe(
+        cls, recipe: Mapping | str | Path, model: nn.Module | None = None, batch_size: int = 1
+    ) -> HapticMPCController:
+        """The policy of :meth:`HapticMPCPolicy.from_recipe` for ``batch_size`` envs."""
+        return cls(HapticMPCPolicy.from_recipe(recipe, model), batch_size)
+
+    @property
+    def planner(self) -> MPCPlannerBase:
+        return self.policy.planner
+
+    @property
+    def env(self) -> HapticModelEnv:
+        return self.policy.env
+
+    @property
+    def state(self) -> TensorDict:
+        """The model's recurrent state after the latest step (batch ``(B,)``)."""
+        return self._td[MODEL_STATE]

@@ -25,15 +25,17 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from hmpc import keys
 from hmpc.candidates import CandidateSet
-from hmpc.controller import HapticMPCController, load_recipe
+from hmpc.controller import HapticMPCPolicy, load_recipe
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.oracle import OraclePlanner
+from hmpc.rollout import episode_summary, make_env, run_episodes
 
 # Upper edges [N] of the true total arm force bins decisions are grouped by.
 FORCE_BINS_N = (1.0, 3.0, 6.0, float("inf"))
@@ -72,88 +74,93 @@ def score_decisions(
     if trials < 1 or max_steps < 1:
         raise ValueError(f"trials and max_steps must be >= 1, got {trials} and {max_steps}")
     recipe = load_recipe(recipe)
-    controllers = {
-        name: HapticMPCController.from_recipe(recipe, model=model, batch_size=trials)
-        for name, model in models.items()
-    }
-    env = DressingEnv(DressingConfig(scenario=scenario), batch_size=trials, seed=seed)
+    policies = {name: HapticMPCPolicy.from_recipe(recipe, model) for name, model in models.items()}
+    env = make_env(DressingConfig(scenario=scenario), policies[driver], trials, seed=seed)
     oracle = OraclePlanner(
-        env.config,
+        env.base_env.config,
         trials,
         CandidateSet.from_config(recipe["candidates"]),
         HapticCost.from_config(recipe["cost"]),
         int(recipe["horizon_steps"]),
     )
-    drive = controllers[driver]
-    states = {name: c.env.model.initial_state(trials) for name, c in controllers.items()}
-    edges = torch.tensor(FORCE_BINS_N)
-    n_bins = len(FORCE_BINS_N) + 1  # the bins and "all"
-    sums = {name: torch.zeros(n_bins, 4) for name in models}  # n, regret, agree, failing
-    td = env.reset()
-    done = torch.zeros(trials, dtype=torch.bool)
-    success = torch.zeros(trials, dtype=torch.bool)
-    with torch.inference_mode():
-        for _ in range(max_steps):
-            x = td[keys.MEASUREMENT]
-            for name, c in controllers.items():
-                if name != driver:
-                    _, states[name] = c.env.model.estimate(x, states[name])
-            decided = drive.decisions
-            action = drive.step(x).clone()
-            if drive.decisions > decided:  # the driver replanned at this step
-                truth = oracle.plan_from_state(env.get_state(), list(env.participants))
-                executed = drive.last_plan.index
-                force = td[keys.FORCE_MAP].abs().sum(-1)
-                bins = torch.bucketize(force, edges)
-                valid_cost = truth.costs.masked_fill(truth.failed, torch.inf)
-                best = valid_cost.min(-1).values
-                # Decisions where every candidate fails have no regret to measure.
-                counted = ~done & torch.isfinite(best)
-                for name, c in controllers.items():
-                    if name == driver:
-                        costs = drive.last_plan.costs
-                    else:
-                        view = TensorDict(
-                            {keys.MEASUREMENT: x.clone(), keys.MODEL_STATE: states[name]},
-                            batch_size=[trials],
-                        )
-                        candidates = c.planner.candidates.expand(trials, -1, -1)
-                        costs, forecast = c.env.score(view, candidates)
-                        states[name] = c.env.model.commit(states[name], forecast, executed)
-                    choice = costs.argmin(-1, keepdim=True)
-                    failing = truth.failed.gather(-1, choice)[:, 0]
-                    regret = truth.costs.gather(-1, choice)[:, 0] - best
-                    rows = torch.stack(
-                        [
-                            torch.ones(trials),
-                            torch.where(failing, 0.0, regret),
-                            (choice[:, 0] == truth.index).float(),
-                            failing.float(),
-                        ],
-                        -1,
-                    )[counted]
-                    sums[name].index_add_(0, bins[counted], rows)
-                    sums[name][-1] += rows.sum(0)
-            action[done] = 0.0
-            td[keys.ACTION] = action
-            nxt = env.step(td)["next"]
-            success = torch.where(done, success, nxt[keys.SUCCESS][:, 0])
-            done |= nxt["done"][:, 0]
-            if done.all():
-                break
-            td = nxt
+    scorer = _DecisionScorer(policies, driver, oracle, env.base_env)
+    rollout = run_episodes(env, scorer, max_steps)
+    success = episode_summary(rollout, [keys.SUCCESS])[keys.SUCCESS]
     report: dict = {"driver": driver, "driver_success": float(success.float().mean())}
-    for name, s in sums.items():
+    for name, s in scorer.sums.items():
         report[name] = {}
-        for i in range(n_bins):
+        for i in range(len(FORCE_BINS_N) + 1):
             n, regret, agree, failing = s[i].tolist()
             if n == 0:
                 continue
             kept = n - failing  # regret is averaged over choices that do not end the trial
-            report[name]["all" if i == n_bins - 1 else _bin_name(i)] = {
+            report[name]["all" if i == len(FORCE_BINS_N) else _bin_name(i)] = {
                 "decisions": int(n),
                 "mean_regret": regret / kept if kept else None,
                 "oracle_agreement": agree / n,
                 "chose_failing": int(failing),
             }
     return report
+
+
+class _DecisionScorer(TensorDictModuleBase):
+    """The driver's policy, plus, at each of its decisions, the oracle's verdict on the true
+    state and every other model's choice from its own F o G following the driver in shadow."""
+
+    def __init__(
+        self,
+        policies: Mapping[str, HapticMPCPolicy],
+        driver: str,
+        oracle: OraclePlanner,
+        sim: DressingEnv,
+    ) -> None:
+        super().__init__()
+        self.driver, self.policies, self.oracle, self.sim = driver, dict(policies), oracle, sim
+        self.in_keys, self.out_keys = policies[driver].in_keys, policies[driver].out_keys
+        trials = sim.batch_size[0]
+        self.states = {name: p.model.initial_state(trials) for name, p in policies.items()}
+        self.sums = {name: torch.zeros(len(FORCE_BINS_N) + 1, 4) for name in policies}
+        self.done = torch.zeros(trials, dtype=torch.bool)  # trials that ended before this step
+
+    @torch.no_grad()
+    def forward(self, td: TensorDictBase) -> TensorDictBase:
+        x, trials = td[keys.MEASUREMENT], td.batch_size[0]
+        self.done |= td["done"][:, 0]
+        for name, policy in self.policies.items():
+            if name != self.driver:
+                _, self.states[name] = policy.model.estimate(x, self.states[name])
+        out = self.policies[self.driver](td)
+        if not out[keys.DECIDED].any():
+            return out
+        truth = self.oracle.plan_from_state(self.sim.get_state(), list(self.sim.participants))
+        executed = out["next", keys.CANDIDATE_INDEX]
+        bins = torch.bucketize(td[keys.FORCE_MAP].abs().sum(-1), torch.tensor(FORCE_BINS_N))
+        best = truth.costs.masked_fill(truth.failed, torch.inf).min(-1).values
+        # Decisions where every candidate fails have no regret to measure.
+        counted = ~self.done & torch.isfinite(best)
+        for name, policy in self.policies.items():
+            if name == self.driver:
+                costs = out["next", keys.CANDIDATE_COST]
+            else:
+                view = TensorDict(
+                    {keys.MEASUREMENT: x.clone(), keys.MODEL_STATE: self.states[name]},
+                    batch_size=[trials],
+                )
+                candidates = policy.planner.candidates.expand(trials, -1, -1)
+                costs, forecast = policy.env.score(view, candidates)
+                self.states[name] = policy.model.commit(self.states[name], forecast, executed)
+            choice = costs.argmin(-1, keepdim=True)
+            failing = truth.failed.gather(-1, choice)[:, 0]
+            regret = truth.costs.gather(-1, choice)[:, 0] - best
+            rows = torch.stack(
+                [
+                    torch.ones(trials),
+                    torch.where(failing, 0.0, regret),
+                    (choice[:, 0] == truth.index).float(),
+                    failing.float(),
+                ],
+                -1,
+            )[counted]
+            self.sums[name].index_add_(0, bins[counted], rows)
+            self.sums[name][-1] += rows.sum(0)
+        return out

@@ -20,18 +20,18 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
-from tqdm.auto import tqdm  # noqa: E402
 
 from hmpc import keys  # noqa: E402
 from hmpc.controller import (  # noqa: E402
-    HapticMPCController,
-    StraightLineController,
+    HapticMPCPolicy,
+    StraightLinePolicy,
     load_model,
     load_recipe,
 )
 from hmpc.envs import DressingConfig, DressingEnv  # noqa: E402
 from hmpc.envs.dressing.env import GRIPPER_COLLISION  # noqa: E402
-from hmpc.oracle import OracleController  # noqa: E402
+from hmpc.oracle import OraclePolicy  # noqa: E402
+from hmpc.rollout import RowGroups, episode_summary, make_env, run_episodes  # noqa: E402
 
 DEMO_KEYS = {
     "mpc",
@@ -48,7 +48,7 @@ DEMO_KEYS = {
 }
 
 
-def _controllers(
+def _policies(
     recipe: dict[str, Any], model, trials: int, env: DressingEnv
 ) -> list[tuple[str, Any]]:
     """Rows of the table, each driving ``trials`` consecutive envs of ``env``."""
@@ -57,80 +57,38 @@ def _controllers(
     for h in recipe["horizons"]:
         r = copy.deepcopy(mpc)
         r["horizon_steps"] = int(h)
-        out.append(
-            (
-                f"MPC {h * keys.CONTROL_DT:.2f} s",
-                HapticMPCController.from_recipe(r, model=model, batch_size=trials),
-            )
-        )
+        out.append((f"MPC {h * keys.CONTROL_DT:.2f} s", HapticMPCPolicy.from_recipe(r, model)))
     if recipe["oracle"]:
         rows = slice(len(out) * trials, (len(out) + 1) * trials)
-        out.append(
-            (
-                f"oracle {mpc['horizon_steps'] * keys.CONTROL_DT:.2f} s",
-                OracleController.from_recipe(
-                    mpc,
-                    env.config,
-                    lambda: (env.get_state()[rows], env.participants[rows]),
-                    batch_size=trials,
-                ),
-            )
-        )
-    out.append(("straight line", StraightLineController.from_recipe(mpc, batch_size=trials)))
+        name = f"oracle {mpc['horizon_steps'] * keys.CONTROL_DT:.2f} s"
+        out.append((name, OraclePolicy.from_recipe(mpc, env, rows)))
+    out.append(("straight line", StraightLinePolicy.from_recipe(mpc)))
     return out
 
 
 def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]:
     trials = int(recipe["trials"])
     n_rows = len(recipe["horizons"]) + 1 + bool(recipe["oracle"])
-    env = DressingEnv(
-        DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})}),
-        batch_size=trials * n_rows,
-        seed=int(recipe["seed"]),
+    config = DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})})
+    label = scenario if recipe.get("progress", True) else None
+    env = make_env(
+        config, batch_size=trials * n_rows, seed=int(recipe["seed"]), progress=label is not None
     )
-    controllers = _controllers(recipe, model, trials, env)
-    B = trials * len(controllers)
-    td = env.reset()
-    done = torch.zeros(B, dtype=torch.bool)
-    final = {
-        k: torch.zeros(B, dtype=torch.bool)
-        for k in (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION)
-    }
-    pos, force, fmap = [], [], []
-    steps = torch.zeros(B, dtype=torch.long)
-    for _ in tqdm(
-        range(int(recipe["max_steps"])),
-        desc=scenario,
-        leave=False,
-        disable=not recipe.get("progress", True),
-    ):
-        meas = td[keys.MEASUREMENT]
-        action = torch.cat(
-            [c.step(meas[i * trials : (i + 1) * trials]) for i, (_, c) in enumerate(controllers)]
-        )
-        action[done] = 0.0
-        td[keys.ACTION] = action
-        nxt = env.step(td)["next"]
-        live = ~done
-        pos.append(torch.where(live[:, None], nxt[keys.MEASUREMENT][:, keys.POS], torch.nan))
-        force.append(
-            torch.where(
-                live,
-                torch.linalg.vector_norm(nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1),
-                torch.nan,
-            )
-        )
-        fmap.append(nxt[keys.FORCE_MAP])
-        for k in final:
-            final[k] = torch.where(live, nxt[k][:, 0], final[k])
-        steps += live.long()
-        done |= nxt["done"][:, 0]
-        if done.all():
-            break
-        td = nxt
-    pos_t, force_t = torch.stack(pos), torch.stack(force)
+    policies = _policies(recipe, model, trials, env.base_env)
+    policy = RowGroups([p for _, p in policies], rows=trials)
+    env.append_transform(policy.make_tensordict_primer())
+    rollout = run_episodes(env, policy, int(recipe["max_steps"]), progress=label)
+    flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION)
+    final = episode_summary(rollout, flags)
+    live = final["live"].T  # (T, B)
+    nxt = rollout["next"]
+    pos_t = torch.where(
+        live[..., None], nxt[keys.MEASUREMENT][..., keys.POS].transpose(0, 1), torch.nan
+    )
+    force = torch.linalg.vector_norm(nxt[keys.MEASUREMENT][..., keys.FORCE], dim=-1).T
+    force_t = torch.where(live, force, torch.nan)
     rows = []
-    for i, (name, _) in enumerate(controllers):
+    for i, (name, _) in enumerate(policies):
         sl = slice(i * trials, (i + 1) * trials)
         rows.append(
             {
@@ -140,7 +98,7 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
                 "sim_errors": int(final[keys.SIM_ERROR][sl].sum()),
                 "gripper_collisions": int(final[GRIPPER_COLLISION][sl].sum()),
                 "peak_force_N": float(torch.nan_to_num(force_t[:, sl], nan=0.0).amax(0).mean()),
-                "duration_s": float(steps[sl].float().mean() * keys.CONTROL_DT),
+                "duration_s": float(final["steps"][sl].float().mean() * keys.CONTROL_DT),
             }
         )
     return {
@@ -148,10 +106,10 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
         "rows": rows,
         "pos": pos_t,
         "force": force_t,
-        "force_map": torch.stack(fmap),
-        "names": [n for n, _ in controllers],
+        "force_map": nxt[keys.FORCE_MAP].transpose(0, 1),
+        "names": [n for n, _ in policies],
         "trials": trials,
-        "arm": env.participants[0],
+        "arm": env.base_env.participants[0],
     }
 
 

@@ -6,13 +6,13 @@ simulator itself: each env's exact state is cloned once per candidate into a sha
 computed from the true force map at ``t + H``; candidates whose rollout ends the trial (10 N
 stop, gripper-arm collision, divergence, reach) rank last. It is the upper bound for the
 learned model and the check of whether the cost and the candidate set can dress the arm at all.
-:class:`OracleController` runs it with Algorithm 1's timing behind the same safety monitor.
+:class:`OraclePolicy` runs it with Algorithm 1's timing behind the same safety monitor.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
@@ -20,13 +20,7 @@ from tensordict import TensorDict, TensorDictBase
 
 from hmpc import keys
 from hmpc.candidates import CandidateSet
-from hmpc.controller import (
-    SafetyGatedController,
-    SafetyMonitor,
-    as_measurement,
-    check_replan_every,
-    load_recipe,
-)
+from hmpc.controller import DecisionPolicy, SafetyMonitor, load_recipe
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
@@ -35,10 +29,6 @@ from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 # Rollout outcomes that end a trial as a failure; a candidate that hits one is chosen only when
 # every candidate does (the minimum-J candidate otherwise).
 FAILURES = (keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
-
-# What an oracle controller reads before each decision: its envs' simulator state (batch (B,),
-# ``DressingEnv.get_state``) and their participants.
-StateSource = Callable[[], tuple[TensorDictBase, list[Anthropometry]]]
 
 
 @dataclasses.dataclass
@@ -114,75 +104,53 @@ class OraclePlanner:
         return OraclePlan(candidates[index], index, costs, failed)
 
 
-class OracleController(SafetyGatedController):
-    """Algorithm 1's timing with the oracle: every ``replan_every`` steps, plan from the true
-    state of the envs it drives (read through ``source``) and hold the action; the safety
-    monitor has the last word, as for the learned controller.
+class OraclePolicy(DecisionPolicy):
+    """Algorithm 1's timing with the oracle, as a policy: at every decision, plan from the true
+    state of the envs it drives (``rows`` of ``env``, the simulator it holds a handle on) and
+    hold the action; the safety monitor has the last word, as for the learned policy.
 
     Example:
-        >>> env = DressingEnv(DressingConfig(scenario="full_arm"), batch_size=1)
-        >>> td = env.reset()
-        >>> source = lambda: (env.get_state(), list(env.participants))
-        >>> oracle = OracleController.from_recipe("recipes/mpc.yaml", env.config, source,
-        ...                                       horizon_steps=1)
-        >>> oracle.step(td["measurement"]).shape
-        torch.Size([1, 4])
+        >>> from hmpc.rollout import make_env
+        >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=1)
+        >>> oracle = OraclePolicy.from_recipe("recipes/mpc.yaml", env.base_env, horizon_steps=1)
+        >>> env.append_transform(oracle.make_tensordict_primer())
+        >>> env.rollout(2, oracle)[keys.ACTION].shape
+        torch.Size([1, 2, 4])
     """
 
     def __init__(
         self,
         planner: OraclePlanner,
         safety: SafetyMonitor,
-        source: StateSource,
+        env: DressingEnv,
+        rows: slice | None = None,
         replan_every: int = keys.STEPS_PER_DECISION,
     ) -> None:
-        if safety.batch_size != planner.batch_size:
-            raise ValueError(
-                f"safety monitor has {safety.batch_size} envs, the planner {planner.batch_size}"
-            )
-        self.planner, self.source = planner, source
-        self.replan_every = check_replan_every(replan_every)
-        super().__init__(safety)
+        super().__init__(safety, replan_every, planner=planner, sim=env, rows=rows or slice(None))
 
     @classmethod
     def from_recipe(
         cls,
         recipe: Mapping | str | Path,
-        config: DressingConfig,
-        source: StateSource,
-        batch_size: int = 1,
+        env: DressingEnv,
+        rows: slice | None = None,
         horizon_steps: int | None = None,
-    ) -> OracleController:
-        """Cost, candidates, horizon (unless given), timing and safety from ``recipes/mpc.yaml``."""
+    ) -> OraclePolicy:
+        """Cost, candidates, horizon (unless given), timing and safety from ``recipes/mpc.yaml``;
+        the oracle plans for ``rows`` (default: all) of ``env``."""
         recipe = load_recipe(recipe)
         planner = OraclePlanner(
-            config,
-            batch_size,
+            env.config,
+            len(range(env.batch_size[0])[rows or slice(None)]),
             CandidateSet.from_config(recipe["candidates"]),
             HapticCost.from_config(recipe["cost"]),
             horizon_steps or recipe["horizon_steps"],
         )
-        safety = SafetyMonitor.from_config(recipe["safety"], batch_size)
-        return cls(planner, safety, source, recipe["replan_every"])
+        safety = SafetyMonitor.from_config(recipe["safety"])
+        return cls(planner, safety, env, rows, recipe["replan_every"])
 
-    @property
-    def last_plan(self) -> OraclePlan | None:
-        return self._plan
-
-    def reset(self, batch_size: int | None = None) -> None:
-        super().reset(batch_size)
-        self._action = torch.zeros(
-            self.safety.batch_size, keys.ACTION_DIM, device=self.safety.device
-        )
-        self._plan = None
-
-    def step(self, measurement: torch.Tensor) -> torch.Tensor:
-        """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,)."""
-        x, single = as_measurement(measurement, self.safety.batch_size, self.safety.device)
-        self.safety.check(x)
-        if self._t % self.replan_every == 0:
-            self._plan = self.planner.plan_from_state(*self.source())
-            self._action = self._plan.action.to(self.safety.device)
-        self._t += 1
-        action = self.safety.apply(self._action)
-        return action[0] if single else action
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        state = self.sim.get_state()[self.rows]
+        return self.planner.plan_from_state(state, list(self.sim.participants[self.rows])).action

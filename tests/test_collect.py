@@ -100,7 +100,7 @@ def test_random_policy_covers_the_candidates():
         "uniform_low": [0, 0, 0, 0],
         "uniform_high": [0, 0, 0, 0],
     }
-    policy = RandomDecisionPolicy(cands, cfg, batch=200, generator=torch.Generator().manual_seed(0))
-    a = policy()
+    policy = RandomDecisionPolicy(cands, cfg, generator=torch.Generator().manual_seed(0))
+    a = policy.draw(200)
     assert ((a == cands[0]).all(-1) | (a == cands[1]).all(-1)).all()
     assert (a == cands[1]).all(-1).any() and (a == cands[0]).all(-1).any()

@@ -8,18 +8,26 @@ from torchrl.modules.planners import MPCPlannerBase
 from hmpc.candidates import CandidateSet
 from hmpc.controller import (
     HapticMPCController,
+    HapticMPCPolicy,
     SafetyMonitor,
+    StepController,
     StopCause,
-    StraightLineController,
+    StraightLinePolicy,
 )
 from hmpc.cost import HapticCost
-from hmpc.keys import MEASUREMENT, SAFETY_STOP
+from hmpc.keys import (
+    CANDIDATE_COST,
+    CANDIDATE_INDEX,
+    ESTIMATED_FORCE_MAP,
+    MEASUREMENT,
+    SAFETY_STOP,
+)
 from hmpc.model_env import HapticModelEnv
 from hmpc.planner import FixedSetPlanner
 
 
-def monitor(batch_size: int = 1) -> SafetyMonitor:
-    return SafetyMonitor.from_config(recipe()["safety"], batch_size)
+def monitor() -> SafetyMonitor:
+    return SafetyMonitor.from_config(recipe()["safety"])
 
 
 def fixed_set_controller(model, batch_size: int = 1) -> HapticMPCController:
@@ -58,10 +66,10 @@ def test_holds_the_chosen_action_and_commits_its_index():
     names = CandidateSet.from_config(recipe()["candidates"]).names
     below = measurement_at((0.0, 0.0, -0.005))[0]
     actions = [controller.step(below) for _ in range(20)]
-    assert names[controller.last_plan.index.item()] == "forward_up/yaw+0.000"
+    assert names[controller.last["next", CANDIDATE_INDEX].item()] == "forward_up/yaw+0.000"
     assert all(torch.equal(a, actions[0]) for a in actions)
     assert actions[0].tolist() == pytest.approx([0.0707107, 0.0, 0.0707107, 0.0])
-    assert controller.last_plan.costs.shape == (1, 28)
+    assert controller.last["next", CANDIDATE_COST].shape == (1, 28)
     assert torch.equal(controller.state["last_action"][0], actions[0])  # committed
     far = measurement_at((0.0, 0.0, 0.2))[0]
     assert controller.step(far).tolist() == pytest.approx([0.1, 0.0, 0.0, 0.0])  # t = 20
@@ -74,7 +82,7 @@ def test_batched_envs_plan_independently():
     action = controller.step(x)
     assert action.shape == (3, 4)
     assert action[:, 2].tolist() == pytest.approx([0.0, 0.0707107, 0.0])
-    assert controller.force_map.shape == (3, 37)
+    assert controller.last[ESTIMATED_FORCE_MAP].shape == (3, 37)
     with pytest.raises(ValueError, match=r"shape \(3, 13\)"):
         controller.step(torch.zeros(13))
 
@@ -98,7 +106,7 @@ def test_controller_runs_the_sampling_planners(name):
 def test_safety_stop_fires_whatever_the_planner_says():
     model = KinematicModel()
     env = HapticModelEnv(model, HapticCost())
-    controller = HapticMPCController(AdversarialPlanner(env), monitor())
+    controller = StepController(HapticMPCPolicy(AdversarialPlanner(env), monitor()))
     quiet = measurement_at((0.1, 0.0, 0.0))[0]
     assert controller.step(quiet).tolist() == [0.25, 0.0, 0.0, 0.0]
     for _ in range(5):
@@ -109,7 +117,7 @@ def test_safety_stop_fires_whatever_the_planner_says():
     # Latched: quiet measurements and replanning (t = 20, 40) do not release it.
     assert all(controller.step(quiet).tolist() == [0.0] * 4 for _ in range(40))
     assert controller.decisions == 3
-    assert controller.safety.cause.tolist() == [StopCause.FORCE]
+    assert controller.cause.tolist() == [StopCause.FORCE]
     controller.reset()
     assert controller.step(quiet).tolist() == [0.25, 0.0, 0.0, 0.0]
 
@@ -122,21 +130,23 @@ def test_safety_stop_on_leaving_the_workspace_per_env():
     action = controller.step(x)
     assert action[0].tolist() == pytest.approx([0.1, 0.0, 0.0, 0.0])
     assert action[1].tolist() == [0.0] * 4
-    assert controller.safety.cause.tolist() == [StopCause.NONE, StopCause.WORKSPACE]
+    assert controller.cause.tolist() == [StopCause.NONE, StopCause.WORKSPACE]
 
 
 def test_monitor_thresholds_latch_and_outputs():
-    m = monitor(batch_size=3)
+    m = monitor()
     x = torch.zeros(3, 13)
     x[0, 7:10] = torch.tensor([6.0, 0.0, 8.0])  # exactly 10 N: allowed
     x[1, 7:10] = torch.tensor([0.0, -10.01, 0.0])
-    assert m.check(x).tolist() == [False, True, False]
-    flags = m.tripped
-    flags[:] = False  # a copy: the latch is not reachable from outside
-    assert m.check(torch.zeros(3, 13)).tolist() == [False, True, False]
-    assert m.apply(torch.ones(3, 4))[:, 0].tolist() == [1.0, 0.0, 1.0]
-    with pytest.raises(ValueError, match=r"action must have shape \(3, 4\)"):
-        m.apply(torch.ones(2, 4))
+    stopped, cause = m.check(x, *m.initial_latch(3))
+    assert stopped[:, 0].tolist() == [False, True, False]
+    latched, _ = m.check(torch.zeros(3, 13), stopped, cause)
+    assert latched[:, 0].tolist() == [False, True, False]
+    assert m.gate(torch.ones(3, 4), latched)[:, 0].tolist() == [1.0, 0.0, 1.0]
+    bad = torch.zeros(3, 13)
+    bad[2, 0] = float("inf")
+    stopped, cause = m.check(bad, *m.initial_latch(3))
+    assert cause[:, 0].tolist() == [StopCause.NONE, StopCause.NONE, StopCause.INVALID]
     with pytest.raises(ValueError, match="low < high"):
         SafetyMonitor(10.0, [0.0, 0.0, 0.0], [1.0, -1.0, 1.0])
     with pytest.raises(ValueError, match="max_force"):
@@ -151,7 +161,7 @@ def test_nan_measurement_raises_and_halts():
     with pytest.raises(ValueError, match="NaN"):
         controller.step(bad)
     assert controller.stopped.tolist() == [True]
-    assert controller.safety.cause.tolist() == [StopCause.INVALID]
+    assert controller.cause.tolist() == [StopCause.INVALID]
     assert controller.step(torch.zeros(13)).tolist() == [0.0] * 4
 
 
@@ -162,7 +172,7 @@ def test_wrong_measurement_shape_raises():
 
 
 def test_straight_line_baseline_shares_the_interface_and_the_monitor():
-    baseline = StraightLineController.from_recipe(RECIPE_PATH, batch_size=2)
+    baseline = StepController(StraightLinePolicy.from_recipe(RECIPE_PATH), batch_size=2)
     x = torch.zeros(2, 13)
     assert baseline.step(x).tolist() == [pytest.approx([0.1, 0.0, 0.0, 0.0])] * 2
     x[0, 9] = -11.0
@@ -170,11 +180,11 @@ def test_straight_line_baseline_shares_the_interface_and_the_monitor():
     assert baseline.step(torch.zeros(2, 13))[:, 0].tolist() == pytest.approx([0.0, 0.1])
     assert baseline.stopped.tolist() == [True, False] and baseline.t == 3
     with pytest.raises(ValueError, match="outside the action bounds"):
-        StraightLineController(monitor(), action=(-0.1, 0.0, 0.0, 0.0))
+        StraightLinePolicy(monitor(), action=(-0.1, 0.0, 0.0, 0.0))
     settings = recipe()
     del settings["straight_line"]
     with pytest.raises(ValueError, match="straight_line.action"):
-        StraightLineController.from_recipe(settings)
+        StraightLinePolicy.from_recipe(settings)
 
 
 # --- recipe and checkpoints -------------------------------------------------------------
@@ -197,7 +207,7 @@ def test_missing_checkpoints_raise_clear_errors(tmp_path):
 def test_recipe_builds_the_paper_controller():
     controller = fixed_set_controller(KinematicModel())
     assert isinstance(controller.planner, FixedSetPlanner)
-    assert controller.env.horizon_steps == 20 and controller.replan_every == 20
-    assert controller.safety.max_force == 10.0
+    assert controller.env.horizon_steps == 20 and controller.policy.replan_every == 20
+    assert controller.policy.safety.max_force == 10.0
     with pytest.raises(ValueError, match="missing"):
         HapticMPCController.from_recipe({"planner": "fixed_set"}, model=KinematicModel())

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
 import torch
 import yaml
 
 from hmpc import keys
 from hmpc.candidates import CandidateSet
+from hmpc.controller import StepController
 from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.env import GRIPPER_COLLISION
-from hmpc.oracle import OracleController, OraclePlanner
+from hmpc.oracle import OraclePlanner, OraclePolicy
 
 RECIPE = yaml.safe_load((Path(__file__).parents[1] / "recipes" / "mpc.yaml").read_text())
 
@@ -44,15 +46,14 @@ def test_oracle_costs_are_true_rollouts_and_it_picks_the_minimum():
         torch.testing.assert_close(plan.costs[0, k], expected[0, 0], rtol=1e-4, atol=1e-4)
 
 
+@pytest.mark.slow  # 1,500 steps with 28 clones per decision: ~2 min
 def test_oracle_controller_dresses_the_full_arm_past_the_elbow():
     """The cost and the 28 candidates can dress the default arm: scored on the true simulator
     (the learned model's upper bound), the seam passes the elbow with no safety stop."""
     cfg = DressingConfig(scenario="full_arm")
     env = DressingEnv(cfg, batch_size=1, seed=0)
     td = env.reset()
-    oracle = OracleController.from_recipe(
-        RECIPE, cfg, lambda: (env.get_state(), list(env.participants))
-    )
+    oracle = StepController(OraclePolicy.from_recipe(RECIPE, env))
     path = []
     for _ in range(1500):  # 15 s
         td[keys.ACTION] = oracle.step(td[keys.MEASUREMENT])
@@ -73,9 +74,7 @@ def test_oracle_controller_answers_to_the_safety_monitor():
     cfg = DressingConfig(scenario="full_arm")
     env = DressingEnv(cfg, batch_size=1, seed=0)
     td = env.reset()
-    oracle = OracleController.from_recipe(
-        RECIPE, cfg, lambda: (env.get_state(), list(env.participants)), horizon_steps=1
-    )
+    oracle = StepController(OraclePolicy.from_recipe(RECIPE, env, horizon_steps=1))
     assert oracle.step(td[keys.MEASUREMENT])[0, 0] > 0  # the oracle moves forward...
     loaded = td[keys.MEASUREMENT].clone()
     loaded[:, keys.FORCE] = torch.tensor([12.0, 0.0, 0.0])  # ...until 12 N at the gripper

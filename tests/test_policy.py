@@ -1,0 +1,114 @@
+"""The controller is a TorchRL policy: env.rollout, a collector and partial resets run it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+
+from hmpc import keys
+from hmpc.controller import HapticMPCPolicy, StraightLinePolicy
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
+from hmpc.planner import plan_decision
+from hmpc.rollout import RowGroups, episode_summary, make_env, run_episodes
+
+RECIPE = Path(__file__).parents[1] / "recipes" / "mpc.yaml"
+CONFIG = DressingConfig(scenario="catch")
+
+
+def _policy() -> HapticMPCPolicy:
+    torch.manual_seed(0)
+    model = HapticModel(ForceMapEstimator(), MeasurementPredictor()).eval()
+    return HapticMPCPolicy.from_recipe(RECIPE, model=model)
+
+
+def _algorithm_1_by_hand(policy: HapticMPCPolicy, steps: int) -> torch.Tensor:
+    """Algorithm 1 written out step by step on a plain DressingEnv: the reference."""
+    env = DressingEnv(CONFIG, batch_size=2, seed=0)
+    model, safety = policy.model, policy.safety
+    td = env.reset()
+    state = model.initial_state(2)
+    held = torch.zeros(2, 4)
+    stopped, cause = safety.initial_latch(2)
+    actions = []
+    with torch.no_grad():
+        for t in range(steps):
+            x = td[keys.MEASUREMENT]
+            stopped, cause = safety.check(x, stopped, cause)
+            _, state = model.estimate(x, state)
+            if t % policy.replan_every == 0:
+                view = TensorDict({keys.MEASUREMENT: x, keys.MODEL_STATE: state}, [2])
+                plan = plan_decision(policy.planner, view)
+                state = model.commit(state, plan.forecast, plan.index)
+                held = policy.env.action_spec.project(plan.action)
+            td[keys.ACTION] = safety.gate(held, stopped)
+            actions.append(td[keys.ACTION])
+            td = env.step(td)["next"]
+    return torch.stack(actions, 1)
+
+
+def test_env_rollout_gives_the_actions_of_the_step_loop():
+    policy = _policy()
+    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    rollout = env.rollout(25, policy)
+    expected = _algorithm_1_by_hand(policy, 25)
+    torch.testing.assert_close(rollout[keys.ACTION], expected, rtol=0, atol=0)
+    assert rollout[keys.DECIDED][0, :, 0].nonzero().flatten().tolist() == [0, 20]
+    assert rollout[keys.POLICY_STEP][0, :, 0].tolist() == list(range(25))
+    # The estimator's state advanced every step: it is not the initial (zero) state.
+    assert rollout["next", keys.MODEL_STATE, keys.ESTIMATOR_H].abs().sum() > 0
+
+
+def test_a_collector_runs_the_policy_and_keeps_its_state_between_batches():
+    policy = _policy()
+    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    collector = Collector(
+        env, policy, frames_per_batch=6, total_frames=12, auto_register_policy_transforms=False
+    )
+    batches = [batch.clone() for batch in collector]
+    collector.shutdown()
+    assert [b.batch_size for b in batches] == [torch.Size([2, 3])] * 2
+    assert batches[1][keys.POLICY_STEP][:, 0, 0].tolist() == [3, 3]
+    assert batches[0][keys.DECIDED][:, :, 0].tolist() == [[True, False, False]] * 2
+    assert policy.env.action_spec.is_in(batches[0][keys.ACTION][:, 0])
+
+
+def test_a_partial_reset_resets_only_that_envs_state():
+    policy = _policy()
+    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(policy(td))
+        td = env.step_mdp(td)
+    before = td.clone()
+    td.set("_reset", torch.tensor([[True], [False]]))
+    td = env.reset(td)
+    assert td[keys.IS_INIT][:, 0].tolist() == [True, False]
+    assert td[keys.POLICY_STEP][:, 0].tolist() == [0, 3]
+    out = policy(td)
+    assert out["next", keys.POLICY_STEP][:, 0].tolist() == [1, 4]
+    assert out[keys.DECIDED][:, 0].tolist() == [True, False]  # env 0 starts a trial: decides
+    # env 1 continued from its own state; env 0 started from the model's initial state.
+    fresh = policy.model.initial_state(1)
+    _, expected0 = policy.model.estimate(out[keys.MEASUREMENT][:1], fresh)
+    _, expected1 = policy.model.estimate(out[keys.MEASUREMENT][1:], before[keys.MODEL_STATE][1:])
+    h = out["next", keys.MODEL_STATE, keys.ESTIMATOR_H]
+    torch.testing.assert_close(h[0], expected0[keys.ESTIMATOR_H][0])
+    torch.testing.assert_close(h[1], expected1[keys.ESTIMATOR_H][0])
+    torch.testing.assert_close(out[keys.ACTION][1], before[keys.HELD_ACTION][1])  # still held
+
+
+def test_row_groups_drive_slices_of_one_env_and_episodes_end_at_done():
+    mpc, line = _policy(), StraightLinePolicy.from_recipe(RECIPE)
+    policy = RowGroups([mpc, line], rows=1)
+    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    rollout = run_episodes(env, policy, max_steps=30)
+    assert rollout[keys.ACTION][1, :, 0].unique().tolist() == [0.10000000149011612]
+    summary = episode_summary(rollout, [keys.SUCCESS])
+    assert summary["steps"].tolist() == [30, 30] and summary[keys.SUCCESS].shape == (2,)
+    # Only the MPC rows carry a moving estimator state; the straight line's rows keep zeros.
+    h = rollout["next", keys.MODEL_STATE, keys.ESTIMATOR_H]
+    assert h[0].abs().sum() > 0 and h[1].abs().sum() == 0
