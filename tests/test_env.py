@@ -15,6 +15,7 @@ from torchrl.envs.utils import check_env_specs
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.env import settled_sleeve
+from hmpc.envs.dressing.scenarios import Scenario, get_scenario, register_scenario
 
 SPEED = 0.1  # m/s, the paper's straight-line pull
 
@@ -283,6 +284,41 @@ def test_partial_reset_keeps_other_envs_running(env2):
     assert torch.equal(env2._pos[1], before[1])
     assert not torch.equal(env2._pos[0], before[0])
     assert torch.equal(out[keys.MEASUREMENT][0, keys.POS], env2._pos[0])
+
+
+@pytest.mark.parametrize("batch_size", [2, [2], (2,), torch.Size([2])])
+def test_batch_size_is_anything_torch_size_accepts(batch_size):
+    env = DressingEnv(DressingConfig(scenario="catch"), batch_size=batch_size)
+    assert env.batch_size == torch.Size([2])
+    assert env.reset()[keys.MEASUREMENT].shape == (2, keys.MEAS_DIM)
+
+
+@pytest.mark.parametrize("batch_size", [0, [2, 3], ()])
+def test_batch_size_must_be_one_positive_dim(batch_size):
+    with pytest.raises(ValueError, match="batch_size must be one dimension"):
+        DressingEnv(DressingConfig(scenario="catch"), batch_size=batch_size)
+
+
+def test_a_registered_scenario_runs_without_editing_the_env():
+    class EndAtOnce(Scenario):
+        """Starts where ``catch`` does; every step is a success and ends the trial."""
+
+        def start_position(self, arm, rim_drop, generator):
+            return get_scenario("catch").start_position(arm, rim_drop, generator)
+
+        def evaluate(self, flags):
+            return torch.ones_like(flags.safety_stop), torch.ones_like(flags.safety_stop)
+
+    register_scenario("end_at_once", EndAtOnce())
+    env = DressingEnv(DressingConfig(scenario="end_at_once"), batch_size=2)
+    catch = DressingEnv(DressingConfig(scenario="catch"), batch_size=2)
+    td = env.reset()
+    assert torch.equal(td[keys.MEASUREMENT], catch.reset()[keys.MEASUREMENT])
+    td[keys.ACTION] = torch.zeros(2, 4)
+    out = env.step(td)["next"]
+    assert out[keys.SUCCESS].all() and out["terminated"].all()
+    with pytest.raises(ValueError, match="unknown scenario 'nope'"):
+        DressingConfig(scenario="nope")
 
 
 def test_seed_reproduces_trajectories():

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,9 +22,10 @@ from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.cloth import ClothSolver, Colliders, SolverConfig
 from hmpc.envs.dressing.garment import GarmentConfig, build_sleeve
 from hmpc.envs.dressing.scenarios import (
+    TrialFlags,
     check_scenario,
+    get_scenario,
     seam_passed_elbow,
-    start_position,
 )
 from hmpc.envs.dressing.scene import DressingScene
 from hmpc.envs.dressing.sensing import force_map, rim_piercing
@@ -142,12 +144,17 @@ class DressingEnv(EnvBase):
     def __init__(
         self,
         config: DressingConfig | None = None,
-        batch_size: int = 1,
+        batch_size: int | Sequence[int] | torch.Size = 1,
         device: torch.device | str = "cpu",
         seed: int | None = None,
     ):
-        super().__init__(device=device, batch_size=torch.Size([batch_size]))
+        size = torch.Size([batch_size] if isinstance(batch_size, int) else batch_size)
+        if len(size) != 1 or size[0] < 1:
+            raise ValueError(f"batch_size must be one dimension >= 1, got {tuple(size)}")
+        batch_size = size[0]
+        super().__init__(device=device, batch_size=size)
         self.config = config or DressingConfig()
+        self.scenario = get_scenario(self.config.scenario)
         self.mesh = build_sleeve(self.config.garment)
         self.solver = ClothSolver(
             self.mesh, self.config.solver, self.config.garment.friction, device=self.device
@@ -262,13 +269,13 @@ class DressingEnv(EnvBase):
             self.scenes[b].build_arm(arm)
 
     def _draw_start(self, b: int, tries: int = 50) -> torch.Tensor:
-        """A start pose for env b; random starts whose hanging sleeve would touch the arm are
-        redrawn (the fixed scenario starts are used as they are)."""
+        """A start pose for env b; starts of a ``clear_of_arm`` scenario whose hanging sleeve
+        would touch the arm are redrawn (the others are used as they are)."""
         for _ in range(tries):
-            start = start_position(
-                self.config.scenario, self.participants[b], self.rim_drop, self._generator
+            start = self.scenario.start_position(
+                self.participants[b], self.rim_drop, self._generator
             ).to(self.device, torch.float32)
-            if self.config.scenario != "random":
+            if not self.scenario.clear_of_arm:
                 return start
             one = Colliders(
                 self._colliders.a[b : b + 1],
@@ -279,8 +286,8 @@ class DressingEnv(EnvBase):
             if sdf.min() > 2 * self.config.solver.contact_thickness:
                 return start
         raise RuntimeError(
-            f"no random start clear of the arm in {tries} draws: the start box "
-            "in envs/dressing/scenarios.py overlaps this participant's arm"
+            f"no {self.config.scenario!r} start clear of the arm in {tries} draws: the start "
+            "box in envs/dressing/scenarios.py overlaps this participant's arm"
         )
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
@@ -364,18 +371,18 @@ class DressingEnv(EnvBase):
         complete = inside & (progress >= self._shoulder_arc - self._shoulder_r)
         reached = self._pos[:, 0] >= self._elbow_x
         self._passed |= seam_passed_elbow(progress, inside, self._elbow_arc, self._elbow_r)
-        clean = ~(safety | sim_error | collision)
-        if cfg.scenario == "full_arm":
-            success = self._passed & clean
-            terminated = safety | sim_error | collision | out_of_reach | complete
-        elif cfg.scenario == "catch":
-            # The paper's criterion (elbow's X reached under 10 N) plus the arm in the sleeve: a
-            # sleeve dragged sideways off the fist also reaches the elbow's X, dressing nothing.
-            success = reached & inside & clean
-            terminated = safety | sim_error | collision | out_of_reach | reached
-        else:
-            success = torch.zeros_like(safety)
-            terminated = safety | sim_error | collision | out_of_reach
+        success, terminated = self.scenario.evaluate(
+            TrialFlags(
+                safety_stop=safety,
+                sim_error=sim_error,
+                gripper_collision=collision,
+                out_of_reach=out_of_reach,
+                arm_in_sleeve=inside,
+                seam_passed_elbow=self._passed,
+                dressing_complete=complete,
+                reached_elbow_x=reached,
+            )
+        )
         truncated = (self._steps >= cfg.max_steps) & ~terminated
         col = lambda t: t[:, None]  # noqa: E731
         obs = TensorDict(
