@@ -1,7 +1,7 @@
 """Latency of one replanning call (28 candidates) on one CPU thread; prints JSON.
 
 Runs the real ``hmpc.modules.HapticModel`` (3 x 50 LSTM estimator and predictor, random
-weights: latency does not depend on training) through :class:`hmpc.planner.FixedSetPlanner`
+weights: latency does not depend on training) through :class:`hmpc.mpc.planner.FixedSetPlanner`
 for B = 1 and 32 envs and H = 20 (one G step) and 100 (1 s, by recursion). For each it also
 times ``model.forecast`` alone (the floor: the planner's own overhead is the difference) and a
 naive baseline that scores the candidates one by one in a Python loop. Everything runs under
@@ -29,11 +29,11 @@ import torch
 import yaml
 from tensordict import TensorDict
 
-from hmpc.candidates import CandidateSet
-from hmpc.cost import HapticCost
 from hmpc.keys import MEAS_DIM, MEASUREMENT, MODEL_STATE
-from hmpc.model_env import HapticModelEnv
-from hmpc.planner import FixedSetPlanner
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.planner import FixedSetPlanner
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "mpc.yaml"
 CASES = [  # (B envs, H env steps, repetitions relative to --reps)

@@ -9,6 +9,9 @@ value) and an unknown key is an error.
     hmpc evaluate --predictor P.pt --dataset data/dressing --split val   # model selection
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
     hmpc demo [recipes/demo.yaml]
+
+A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
+answered with one line on stderr naming the file or key, and exit status 2.
 """
 
 from __future__ import annotations
@@ -17,46 +20,20 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
 
-from hmpc.recipe_yaml import parse_yaml
-
-
-def parse_overrides(items: list[str]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for item in items:
-        key, sep, value = item.partition("=")
-        if not sep or not key:
-            raise SystemExit(f"--set expects key=value, got {item!r}")
-        out[key] = parse_yaml(value)
-    return out
-
-
-def apply_overrides(
-    recipe: dict[str, Any], overrides: dict[str, Any], where: str
-) -> dict[str, Any]:
-    """Sets dotted keys in a nested recipe; every path must already exist in the recipe."""
-    for dotted, value in overrides.items():
-        node = recipe
-        parts = dotted.split(".")
-        for p in parts[:-1]:
-            if not isinstance(node.get(p), dict):
-                raise SystemExit(f"unknown {where} key {dotted!r}")
-            node = node[p]
-        if parts[-1] not in node:
-            raise SystemExit(f"unknown {where} key {dotted!r}")
-        node[parts[-1]] = value
-    return recipe
-
-
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    p = Path(path)
-    if not p.is_file():
-        raise SystemExit(f"recipe not found: {p}")
-    return parse_yaml(p.read_text()) or {}
+from hmpc.config import UserError, load_recipe, parse_overrides
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Runs one ``hmpc`` command; returns its exit status (2: a user mistake, explained)."""
+    try:
+        return _run(argv)
+    except UserError as err:
+        print(f"hmpc: error: {err}", file=sys.stderr)
+        return 2
+
+
+def _run(argv: list[str] | None) -> int:
     parser = argparse.ArgumentParser(prog="hmpc", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for name, default in (
@@ -75,7 +52,7 @@ def main(argv: list[str] | None = None) -> int:
     ev.add_argument(
         "--split",
         default="test",
-        choices=("test", "val"),  # hmpc.metrics.EVAL_SPLITS, without importing torch here
+        choices=("test", "val"),  # hmpc.eval.metrics.EVAL_SPLITS, without importing torch here
         help="test: the held-out report; val: compare candidate models without reading test",
     )
     dq = sub.add_parser(
@@ -98,34 +75,34 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     if args.command == "collect":
-        from hmpc.collect import collect
+        from hmpc.data.collect import collect
 
-        recipe = apply_overrides(load_yaml(args.recipe), parse_overrides(args.set), "collect")
+        recipe = load_recipe(args.recipe, parse_overrides(args.set))
         print(json.dumps(collect(recipe), indent=1))
     elif args.command == "train":
-        from hmpc.training import train_from_recipe
+        from hmpc.train import train_from_recipe
 
         print(train_from_recipe(args.recipe, parse_overrides(args.set)))
     elif args.command == "evaluate":
-        from hmpc.metrics import evaluate
-        from hmpc.training import load_dataset
+        from hmpc.data.dataset import load_dataset
+        from hmpc.eval.metrics import evaluate
 
         results = evaluate(
             args.estimator, args.predictor, load_dataset(args.dataset), args.out, split=args.split
         )
         print(json.dumps(results.get("targets", results), indent=1))
     elif args.command == "decisions":
-        from hmpc.controller import load_model
-        from hmpc.decisions import score_decisions
+        from hmpc.eval.decisions import score_decisions
+        from hmpc.mpc.policy import load_model
 
         models = {}
         for item in args.model:
             name, sep, paths = item.partition("=")
             estimator, comma, predictor = paths.partition(",")
             if not (sep and comma and name):
-                raise SystemExit(f"--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt, got {item!r}")
+                raise UserError(f"--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt, got {item!r}")
             if name in models:
-                raise SystemExit(f"--model {name!r} is given twice")
+                raise UserError(f"--model {name!r} is given twice")
             models[name] = load_model({"estimator": estimator, "predictor": predictor})
         report = score_decisions(
             args.recipe, models, args.driver, args.scenario, args.trials, args.max_steps, args.seed
@@ -134,10 +111,9 @@ def main(argv: list[str] | None = None) -> int:
         Path(args.out).write_text(json.dumps(report, indent=1))
         print(json.dumps(report, indent=1))
     elif args.command == "demo":
-        from hmpc.demo import run_demo
+        from hmpc.eval.demo import run_demo
 
-        recipe = apply_overrides(load_yaml(args.recipe), parse_overrides(args.set), "demo")
-        run_demo(recipe)
+        run_demo(load_recipe(args.recipe, parse_overrides(args.set)))
     return 0
 
 

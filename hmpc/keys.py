@@ -61,16 +61,18 @@ MODEL_STATE = "model_state"  # nested TensorDict: recurrent states of F and G (H
 CANDIDATE_INDEX = "candidate_index"  # () int64: the fixed-set candidate chosen at a decision
 CANDIDATE_COST = "candidate_cost"  # (N,) float32: cost J of every candidate at a decision
 
-# --- policy state (hmpc.controller): carried in the tensordict like a recurrent state; a policy
+# --- policy state (hmpc.mpc.policy): carried in the tensordict like a recurrent state; a policy
 # reads it at the root and writes the advanced state under ("next", key) ---------------------
 HELD_ACTION = "held_action"  # (4,) float32: the action chosen at the latest decision
 POLICY_STEP = "policy_step"  # (1,) int64: env steps since the trial began (decision clock)
 STOPPED = "stopped"  # (1,) bool: the safety monitor halted this env (latched)
-STOP_CAUSE = "stop_cause"  # (1,) int64: hmpc.controller.StopCause of the first trip
+STOP_CAUSE = "stop_cause"  # (1,) int64: hmpc.mpc.policy.StopCause of the first trip
 DECIDED = "decided"  # (1,) bool, written per step: the policy made a decision at this step
 ESTIMATED_FORCE_MAP = "estimated_force_map"  # (37,) float32: F's force map for this step
+SCRIPT_SEGMENT = "script_segment"  # (1,) int64: hmpc.mpc.scripted.ScriptedDresser's segment + 1
+SCRIPT_STEP = "script_step"  # (1,) int64: its steps into that segment
 
-# --- training datasets (hmpc.training): per-trial entries next to the (N, T, ...) sequences ---
+# --- training datasets (hmpc.train): per-trial entries next to the (N, T, ...) sequences ---
 VALID = "valid"  # (N,) bool: the trial is usable as training data
 PARTICIPANT = "participant"  # (N,) int64: body/participant id, for splits by participant
 ANTHROPOMETRY = "anthropometry"  # (N, 8) float32: the arm's lengths, ANTHROPOMETRY_RANGES order

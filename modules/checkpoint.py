@@ -8,7 +8,7 @@ A checkpoint is a dict of plain types and tensors (readable with ``weights_only=
     state_dict           learned weights
     normalizers          {name: Normalizer.state()} fitted on the training split
     recipe               the training recipe dict that produced the weights
-    dataset_fingerprint  string identifying the training data (see hmpc.training)
+    dataset_fingerprint  string identifying the training data (see hmpc.train)
 
 Example:
     >>> import tempfile, pathlib
@@ -26,6 +26,7 @@ from pathlib import Path
 
 import torch
 
+from hmpc.config import UserError
 from hmpc.keys import ACTION_DIM, MEAS_DIM, N_TAXELS
 
 from .estimator import ForceMapEstimator
@@ -88,13 +89,19 @@ def read_checkpoint(path: str | Path, map_location: str | torch.device = "cpu") 
     """Load and check the checkpoint dict without building a module (recipe, fingerprint...)."""
     path = Path(path)
     if not path.is_file():
-        raise FileNotFoundError(f"no checkpoint at {path}")
-    payload = torch.load(path, map_location=map_location, weights_only=True)
+        raise UserError(f"no checkpoint at {path}")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as err:  # torch raises OSError, RuntimeError, UnpicklingError, EOFError...
+        raise UserError(
+            f"{path}: cannot read the checkpoint, the file is truncated or corrupt "
+            f"({type(err).__name__})"
+        ) from None
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{path} is not an hmpc checkpoint (format {CHECKPOINT_FORMAT})")
+        raise UserError(f"{path} is not an hmpc checkpoint (format {CHECKPOINT_FORMAT})")
     missing = [f for f in _FIELDS if f not in payload]
     if missing:
-        raise ValueError(f"checkpoint {path} is missing fields {missing}")
+        raise UserError(f"checkpoint {path} is missing fields {missing}")
     return payload
 
 
@@ -131,7 +138,12 @@ def load_checkpoint(
     path: str | Path, kind: str | None = None, map_location: str | torch.device = "cpu"
 ) -> Model:
     """One call from a file to a ready module in eval mode (``kind`` guards against mix-ups)."""
-    module = module_from_payload(read_checkpoint(path, map_location), kind)
+    try:
+        module = module_from_payload(read_checkpoint(path, map_location), kind)
+    except UserError:
+        raise
+    except ValueError as err:  # the file holds the wrong kind of model, or a mismatched one
+        raise UserError(f"{path}: {err}") from None
     return module.to(map_location).eval()
 
 

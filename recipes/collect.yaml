@@ -12,17 +12,7 @@ candidate_fraction: 0.5   # share of draws taken from the planner's 28 candidate
 perturbation: 0.02        # m/s std added to a candidate draw (0.1x of it on yaw)
 uniform_low: [0.0, -0.12, -0.12, -0.02]   # the other draws: uniform in this box
 uniform_high: [0.18, 0.12, 0.12, 0.02]
-candidates:               # the planner's set (same as recipes/mpc.yaml)
-  speed: 0.1
-  directions:
-    forward: [1.0, 0.0, 0.0]
-    forward_down: [1.0, 0.0, -1.0]
-    forward_up: [1.0, 0.0, 1.0]
-    down: [0.0, 0.0, -1.0]
-    up: [0.0, 0.0, 1.0]
-    around_elbow: [1.0, 1.0, 0.0]
-    along_upper_arm: [0.0, 1.0, 0.0]
-  yaw_steps: [-0.01, 0.0, 0.01, 0.02]
+candidates: {from: recipes/mpc.yaml}   # the planner's 28, defined once in the MPC recipe
 env:                      # hmpc.envs.DressingConfig fields
   force_limit: 20.0       # N: collection keeps forces past the controller's 10 N stop
   pose_jitter: 0.01

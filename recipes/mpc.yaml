@@ -15,10 +15,10 @@ cost:                     # J = w_force (sum_taxels w f)^2 - w_progress H d.v + 
   direction: [1.0, 0.0, 0.0]          # d_bar: forward, along the forearm (the paper's d)
   direction_frame: gripper            # torso: d = d_bar (paper); gripper: d_bar turned by the
                                       # measured yaw, so that after the turn at the elbow
-                                      # "forward" runs along the upper arm (hmpc/cost.py)
+                                      # "forward" runs along the upper arm (hmpc/mpc/cost.py)
   taxels: [fist, forearm, upper_arm]  # body parts J penalises, or {part: weight}
 
-candidates:               # 7 directions x 4 yaw steps = 28 (table in hmpc/candidates.py)
+candidates:               # 7 directions x 4 yaw steps = 28 (table in hmpc/mpc/candidates.py)
   speed: 0.1              # m/s along every direction (normalised); all have vx >= 0
   directions:
     forward: [1.0, 0.0, 0.0]

@@ -1,6 +1,6 @@
 # Train the predictor G: (measurement x_t, held action) -> x_{t+1..t+20}, once per decision.
-# Used by hmpc.training.train_from_recipe (the `hmpc` CLI). kind, dataset and out_dir are
-# required; every other key is optional (defaults: hmpc.training.default_config) and unknown
+# Used by hmpc.train.train_from_recipe (the `hmpc` CLI). kind, dataset and out_dir are
+# required; every other key is optional (defaults: hmpc.train.default_config) and unknown
 # keys are an error. Paths are relative to the working directory.
 kind: predictor
 dataset: data/dressing          # directory of chunk_*/ memory-mapped TensorDicts
@@ -15,7 +15,7 @@ model:
   dropout: 0.0                  # between the LSTM layers, while training only
 split:                          # by trial; by_participant needs a `participant` entry
   val_fraction: 0.1             # early stopping
-  test_fraction: 0.1            # held out for hmpc.metrics
+  test_fraction: 0.1            # held out for hmpc.eval.metrics
   by_participant: false
   anthropometry_groups: 0       # k > 0: hold out whole body types (k-means of the arms' sizes)
   seed: 0                       # keep equal to the estimator's so both hold out the same trials

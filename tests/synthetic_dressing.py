@@ -35,7 +35,7 @@ _TAXEL_X = torch.linspace(0.0, 0.6, N_TAXELS)
 def make_dataset(
     n_trials: int = 96, n_blocks: int = 6, seed: int = 0, n_participants: int = 8
 ) -> TensorDict:
-    """``n_trials`` trials of ``20 * n_blocks`` steps in the hmpc.training dataset format."""
+    """``n_trials`` trials of ``20 * n_blocks`` steps in the hmpc.train dataset format."""
     g = torch.Generator().manual_seed(seed)
 
     def uniform(lo: float, hi: float, *shape: int) -> torch.Tensor:

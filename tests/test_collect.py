@@ -12,8 +12,8 @@ import torch
 import yaml
 
 from hmpc import keys
-from hmpc.collect import RandomDecisionPolicy, collect, collect_chunk
-from hmpc.training import load_dataset
+from hmpc.data.collect import RandomDecisionPolicy, collect, collect_chunk
+from hmpc.data.dataset import load_dataset
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "collect.yaml"
 

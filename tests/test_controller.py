@@ -5,16 +5,7 @@ import torch
 from mpc_fakes import RECIPE_PATH, CatchModel, KinematicModel, measurement_at, recipe
 from torchrl.modules.planners import MPCPlannerBase
 
-from hmpc.candidates import CandidateSet
-from hmpc.controller import (
-    HapticMPCController,
-    HapticMPCPolicy,
-    SafetyMonitor,
-    StepController,
-    StopCause,
-    StraightLinePolicy,
-)
-from hmpc.cost import HapticCost
+from hmpc.config import UserError
 from hmpc.keys import (
     CANDIDATE_COST,
     CANDIDATE_INDEX,
@@ -22,8 +13,13 @@ from hmpc.keys import (
     MEASUREMENT,
     SAFETY_STOP,
 )
-from hmpc.model_env import HapticModelEnv
-from hmpc.planner import FixedSetPlanner
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.planner import FixedSetPlanner
+from hmpc.mpc.policy import HapticMPCController, HapticMPCPolicy, StepController
+from hmpc.mpc.safety import SafetyMonitor, StopCause
+from hmpc.mpc.scripted import StraightLinePolicy
 
 
 def monitor() -> SafetyMonitor:
@@ -198,9 +194,9 @@ def test_missing_checkpoints_raise_clear_errors(tmp_path):
         "estimator": str(tmp_path / "estimator.pt"),
         "predictor": str(tmp_path / "predictor.pt"),
     }
-    with pytest.raises(FileNotFoundError, match="estimator checkpoint not found: .*estimator.pt"):
+    with pytest.raises(UserError, match="estimator checkpoint not found: .*estimator.pt"):
         HapticMPCController.from_recipe(settings)
-    with pytest.raises(FileNotFoundError, match="no MPC recipe"):
+    with pytest.raises(UserError, match="recipe not found: .*mpc.yaml"):
         HapticMPCController.from_recipe(tmp_path / "mpc.yaml", model=KinematicModel())
 
 

@@ -3,8 +3,8 @@
 import pytest
 import torch
 
-from hmpc.cost import HapticCost, taxel_weights
 from hmpc.keys import N_TAXELS, TAXELS_FIST, TAXELS_FOREARM, TAXELS_UPPER_ARM
+from hmpc.mpc.cost import HapticCost, taxel_weights
 
 
 def test_taxel_groups_partition_the_force_map():

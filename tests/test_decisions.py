@@ -9,7 +9,7 @@ import pytest
 import torch
 
 from hmpc.cli import main
-from hmpc.decisions import score_decisions
+from hmpc.eval.decisions import score_decisions
 from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "mpc.yaml"
@@ -45,7 +45,7 @@ def test_regret_is_scored_on_the_drivers_states_for_every_model():
 
 
 def test_decisions_command_scores_the_shipped_pair_and_rejects_a_bad_model_flag(
-    tmp_path, monkeypatch
+    tmp_path, monkeypatch, capsys
 ):
     pair = "shipped=checkpoints/estimator.pt,checkpoints/predictor.pt"
     monkeypatch.chdir(Path(__file__).parents[1])
@@ -54,7 +54,8 @@ def test_decisions_command_scores_the_shipped_pair_and_rejects_a_bad_model_flag(
     assert main([*args, "--max-steps", "20", "--out", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["driver"] == "shipped" and report["shipped"]["all"]["decisions"] == 1
-    with pytest.raises(SystemExit, match="--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt"):
-        main(["decisions", "--model", "shipped", "--driver", "shipped"])
-    with pytest.raises(SystemExit, match="--model 'shipped' is given twice"):
-        main(["decisions", "--model", pair, "--model", pair, "--driver", "shipped"])
+    capsys.readouterr()
+    assert main(["decisions", "--model", "shipped", "--driver", "shipped"]) == 2
+    assert "--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt" in capsys.readouterr().err
+    assert main(["decisions", "--model", pair, "--model", pair, "--driver", "shipped"]) == 2
+    assert "--model 'shipped' is given twice" in capsys.readouterr().err

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from hmpc.demo import run_demo
+from hmpc.eval.demo import run_demo
 
 ROOT = Path(__file__).parents[1]
 

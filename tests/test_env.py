@@ -363,12 +363,13 @@ def test_unknown_config_key_raises():
 
 # --- 5: the task is physically solvable --------------------------------------------------------
 def test_scripted_path_dresses_the_full_arm():
-    from hmpc.scripted import ScriptedDresser
+    from hmpc.mpc.policy import StepController
+    from hmpc.mpc.scripted import ScriptedDresser
 
     env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
     elbow_x = torch.tensor([float(env.participants[0].joints()["elbow"][0])])
-    policy = ScriptedDresser(elbow_x)
-    log = run(env, lambda t, e: policy(e._obs[keys.MEASUREMENT]), 1500)
+    policy = StepController(ScriptedDresser(elbow_x))
+    log = run(env, lambda t, e: policy.step(e._obs[keys.MEASUREMENT]), 1500)
     assert not bool(log["safety"].any())
     assert nanmax(log["force"]) < 10.0
     assert bool(log["success"][-1, 0]), "the seam should pass the elbow"

@@ -7,6 +7,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.modules import set_recurrent_mode
 
+from hmpc.config import UserError
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
@@ -477,5 +478,5 @@ def test_checkpoint_mismatches_raise(tmp_path):
     torch.save({"weights": 1}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not an hmpc checkpoint"):
         load_checkpoint(tmp_path / "other.pt")
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(UserError, match="no checkpoint at"):
         load_checkpoint(tmp_path / "missing.pt")

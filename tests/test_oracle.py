@@ -9,12 +9,12 @@ import torch
 import yaml
 
 from hmpc import keys
-from hmpc.candidates import CandidateSet
-from hmpc.controller import StepController
-from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.env import GRIPPER_COLLISION
-from hmpc.oracle import OraclePlanner, OraclePolicy
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
+from hmpc.mpc.policy import StepController
 
 RECIPE = yaml.safe_load((Path(__file__).parents[1] / "recipes" / "mpc.yaml").read_text())
 

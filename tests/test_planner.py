@@ -6,8 +6,6 @@ from mpc_fakes import CatchModel, KinematicModel, ScriptedModel, measurement_at,
 from tensordict import TensorDict
 from torchrl.envs.utils import step_mdp
 
-from hmpc.candidates import N_CANDIDATES, CandidateSet, validate_candidates
-from hmpc.cost import HapticCost
 from hmpc.keys import (
     ACTION,
     CANDIDATE_COST,
@@ -22,8 +20,10 @@ from hmpc.keys import (
     TAXELS_UPPER_ARM,
     YAW,
 )
-from hmpc.model_env import HapticModelEnv
-from hmpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
+from hmpc.mpc.candidates import N_CANDIDATES, CandidateSet, validate_candidates
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
 
 
 @pytest.fixture

@@ -9,11 +9,12 @@ from tensordict import TensorDict
 from torchrl.collectors import Collector
 
 from hmpc import keys
-from hmpc.controller import HapticMPCPolicy, StraightLinePolicy
 from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.eval.rollout import RowGroups, episode_summary, make_env, run_episodes
 from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
-from hmpc.planner import plan_decision
-from hmpc.rollout import RowGroups, episode_summary, make_env, run_episodes
+from hmpc.mpc.planner import plan_decision
+from hmpc.mpc.policy import HapticMPCPolicy
+from hmpc.mpc.scripted import StraightLinePolicy
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "mpc.yaml"
 CONFIG = DressingConfig(scenario="catch")

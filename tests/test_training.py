@@ -1,4 +1,4 @@
-"""Training loops, recipes, dataset handling and held-out metrics (hmpc.training, hmpc.metrics)."""
+"""Training loops, recipes, dataset handling and held-out metrics (hmpc.train, hmpc.eval)."""
 
 from __future__ import annotations
 
@@ -11,7 +11,16 @@ import yaml
 from synthetic_dressing import make_dataset
 from tensordict import TensorDict
 
-from hmpc.cli import parse_overrides
+from hmpc.config import UserError, load_recipe, parse_overrides
+from hmpc.data.dataset import (
+    TARGET_MEASUREMENTS,
+    check_dataset,
+    dataset_fingerprint,
+    decision_steps,
+    load_dataset,
+    split_trials,
+)
+from hmpc.eval.metrics import RidgeRegression, checkpoint_splits, evaluate, run_predictor
 from hmpc.keys import (
     ACTION,
     FORCE_MAP,
@@ -20,18 +29,10 @@ from hmpc.keys import (
     STEPS_PER_DECISION,
     VALID,
 )
-from hmpc.metrics import RidgeRegression, checkpoint_splits, evaluate, run_predictor
 from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
-from hmpc.training import (
-    TARGET_MEASUREMENTS,
-    check_dataset,
-    dataset_fingerprint,
-    decision_steps,
+from hmpc.train import (
     default_config,
-    load_dataset,
-    load_recipe,
     resolve_config,
-    split_trials,
     train_estimator,
     train_from_recipe,
     train_predictor,
@@ -119,14 +120,16 @@ def test_recipe_overrides_and_unknown_override(tmp_path):
     assert recipe["train"]["max_epochs"] == 2 and recipe["train"]["patience"] == 15
     assert recipe["optim"] == {**default_config("estimator")["optim"], "lr": 0.01}
     assert recipe["log"]["progress"] is False
-    with pytest.raises(ValueError, match="unknown config key 'train.max_epoch'"):
+    with pytest.raises(UserError, match="train_estimator.yaml: unknown key 'train.max_epoch'"):
         train_from_recipe(RECIPES / "train_estimator.yaml", {"train.max_epoch": 2})
 
 
 def test_exponent_only_numbers_are_floats_in_recipes_and_overrides(tmp_path):
     """PyYAML (YAML 1.1) reads ``1e-4`` as a string; recipes and ``--set`` read it as a float."""
     path = tmp_path / "recipe.yaml"
-    path.write_text("kind: predictor\noptim:\n  lr: 1e-4\nlog:\n  exp_name: run1e5\n")
+    path.write_text(
+        "kind: predictor\noptim:\n  lr: 1e-4\n  weight_decay: 0.0\nlog:\n  exp_name: run1e5\n"
+    )
     recipe = load_recipe(path, parse_overrides(["optim.weight_decay=1E-6"]))
     assert recipe["optim"]["lr"] == 1e-4 and recipe["optim"]["weight_decay"] == 1e-6
     assert recipe["log"]["exp_name"] == "run1e5"
@@ -215,7 +218,7 @@ def test_load_dataset_from_memmap_chunks(dataset, tmp_path):
     dataset[:4].apply(lambda x: x[:, :40] if x.ndim == 3 else x).memmap(tmp_path / "chunk_002")
     with pytest.raises(ValueError, match="different trial lengths"):
         load_dataset(tmp_path)
-    with pytest.raises(FileNotFoundError, match="no chunk_"):
+    with pytest.raises(UserError, match="no chunk_"):
         load_dataset(tmp_path / "chunk_000")
 
 

@@ -2,10 +2,10 @@
 
 A step holds ``action`` for ``horizon_steps`` env steps of 10 ms, asks the model for the
 measurements and the force map that follow (``model.forecast``) and returns the reward ``-J``
-(:class:`~hmpc.cost.HapticCost`). Planners (:class:`~hmpc.planner.FixedSetPlanner`, torchrl's
-``CEMPlanner`` / ``MPPIPlanner``) score candidates on it; the model's recurrent state travels in
-the tensordict under ``MODEL_STATE`` (declared in ``observation_spec`` so that it survives
-``step``).
+(:class:`~hmpc.mpc.cost.HapticCost`). Planners (:class:`~hmpc.mpc.planner.FixedSetPlanner`,
+torchrl's ``CEMPlanner`` / ``MPPIPlanner``) score candidates on it; the model's recurrent state
+travels in the tensordict under ``MODEL_STATE`` (declared in ``observation_spec`` so that it
+survives ``step``).
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ from torch import nn
 from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs.model_based import ModelBasedEnvBase
 
-from hmpc.cost import HapticCost
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
@@ -31,6 +30,7 @@ from hmpc.keys import (
     STEPS_PER_DECISION,
     YAW,
 )
+from hmpc.mpc.cost import HapticCost
 
 
 def action_spec(device: torch.device | str = "cpu") -> Bounded:

@@ -1,7 +1,7 @@
 """Held-out metrics for F, G and F o G: a JSON file, a markdown report and plots.
 
 The held-out trials are the ``test`` split that each checkpoint's own recipe defines
-(:func:`hmpc.training.split_trials`), recomputed on the same dataset (checked through the
+(:func:`hmpc.train.split_trials`), recomputed on the same dataset (checked through the
 dataset fingerprint). F o G is scored on trials held out from both models. ``split="val"``
 scores the validation trials instead: compare candidate models there, so that the test split
 is read once, for the model chosen.
@@ -22,7 +22,7 @@ Targets (reported, never assumed): F's total-force MAE <= 0.5 x ridge; G's force
 0.2 s <= 0.5 x persistence.
 
 Example:
-    >>> from hmpc.metrics import evaluate
+    >>> from hmpc.eval.metrics import evaluate
     >>> results = evaluate("outputs/train/estimator/estimator.pt",
     ...                    "outputs/train/predictor/predictor.pt",
     ...                    "data/dressing", "outputs/eval")  # doctest: +SKIP
@@ -39,6 +39,15 @@ from matplotlib.figure import Figure
 from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 
+from hmpc.config import UserError
+from hmpc.data.dataset import (
+    TARGET_MEASUREMENTS,
+    dataset_fingerprint,
+    decision_steps,
+    fingerprint_size,
+    load_dataset,
+    split_trials,
+)
 from hmpc.keys import (
     ACTION,
     CHANNEL_GROUPS,
@@ -56,14 +65,6 @@ from hmpc.modules import (
     MeasurementPredictor,
     module_from_payload,
     read_checkpoint,
-)
-from hmpc.training import (
-    TARGET_MEASUREMENTS,
-    dataset_fingerprint,
-    decision_steps,
-    fingerprint_size,
-    load_dataset,
-    split_trials,
 )
 
 __all__ = [
@@ -282,7 +283,7 @@ def checkpoint_splits(
             and size[1] == dataset[MEASUREMENT].shape[1]
             and dataset_fingerprint(dataset[: size[0]]) == trained_on
         ):
-            raise ValueError(
+            raise UserError(
                 f"{payload['kind']} checkpoint was trained on {trained_on}, not on this dataset "
                 f"({fingerprint}) nor on its first trials: its held-out split is unknown"
             )
@@ -307,9 +308,9 @@ def evaluate(
     report) or ``"val"`` (model selection). Returns the metrics dict.
     """
     if estimator_path is None and predictor_path is None:
-        raise ValueError("evaluate needs an estimator and/or a predictor checkpoint")
+        raise UserError("evaluate needs an estimator and/or a predictor checkpoint")
     if split not in EVAL_SPLITS:
-        raise ValueError(f"unknown split {split!r}; expected one of {EVAL_SPLITS}")
+        raise UserError(f"unknown split {split!r}; expected one of {EVAL_SPLITS}")
     if not isinstance(dataset, TensorDictBase):
         dataset = load_dataset(dataset)
     fingerprint = dataset_fingerprint(dataset)
@@ -333,10 +334,13 @@ def evaluate(
             payload, dataset, fingerprint
         )
         if len(splits[split]) == 0:
-            raise ValueError(
+            raise UserError(
                 f"{kind} recipe has split.{split}_fraction = 0: no {split} trials to score"
             )
-        models[kind] = module_from_payload(payload, kind).eval()
+        try:
+            models[kind] = module_from_payload(payload, kind).eval()
+        except ValueError as err:  # the wrong kind of model, or a mismatched one
+            raise UserError(f"{path}: {err}") from None
         tests[kind] = splits
         results["n_test_trials"][kind] = len(splits[split])
 

@@ -6,7 +6,7 @@ planner's 28 candidates (perturbed), half are uniform over a box around them, so
 the candidates and the velocities and yaw changes around them.
 
 Storage: ``out_dir/chunk_00000/ ...`` — one memory-mapped TensorDict per chunk of trials, in
-the format `hmpc.training.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
+the format `hmpc.train.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
 written to a temporary folder and renamed when complete, so an interrupted job loses at most
 the chunks in flight; rerunning the same command skips finished chunks and, because chunk
 ``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. A trial
@@ -39,12 +39,12 @@ from torchrl.envs import Transform
 from tqdm.auto import tqdm
 
 from hmpc import keys
-from hmpc.candidates import CandidateSet
-from hmpc.controller import DecisionPolicy
-from hmpc.envs import DressingConfig
+from hmpc.config import UserError, load_recipe
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.rollout import make_env, run_episodes
+from hmpc.eval.rollout import env_config, make_env, run_episodes
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.policy import DecisionPolicy
 
 COLLECT_KEYS = {
     "out_dir",
@@ -124,12 +124,13 @@ class FixedLengthTrials(Transform):
 def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     """Simulates chunk ``index`` (seed ``cfg['seed'] + index``) and writes it atomically."""
     torch.set_num_threads(1)
+    cfg = load_recipe(cfg)
     out = Path(cfg["out_dir"])
     final, tmp = out / f"chunk_{index:05d}", out / f".tmp_chunk_{index:05d}"
     seed = int(cfg["seed"]) + index
     n = min(cfg["trials_per_chunk"], cfg["trials"] - index * cfg["trials_per_chunk"])
-    env_cfg = DressingConfig.from_dict(
-        {"scenario": "random", "randomize_participant": True, **cfg.get("env", {})}
+    env_cfg = env_config(
+        {"scenario": "random", "randomize_participant": True, **cfg.get("env", {})}, "collect.env"
     )
     generator = torch.Generator().manual_seed(seed)
     candidates = CandidateSet.from_config(cfg["candidates"]).actions
@@ -206,18 +207,20 @@ def provenance() -> dict[str, Any]:
 
 
 def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The collection recipe with its references resolved; :class:`UserError` on a mistake."""
+    cfg = load_recipe(cfg)
     unknown = set(cfg) - COLLECT_KEYS
     if unknown:
-        raise ValueError(
+        raise UserError(
             f"unknown collect config key(s) {sorted(unknown)}; "
             f"expected some of {sorted(COLLECT_KEYS)}"
         )
     for k in ("trials", "trials_per_chunk", "workers", "steps"):
-        if int(cfg[k]) < 1:
-            raise ValueError(f"collect.{k} must be >= 1, got {cfg[k]}")
+        if not isinstance(cfg[k], int) or cfg[k] < 1:
+            raise UserError(f"collect.{k} must be an int >= 1, got {cfg[k]!r}")
     if cfg["steps"] % keys.STEPS_PER_DECISION:
-        raise ValueError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
-    DressingConfig.from_dict({"scenario": "random", **cfg.get("env", {})})  # fail early
+        raise UserError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
+    env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # fail early
     return cfg
 
 
@@ -252,7 +255,7 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
 
 
 def summarize(out: Path, wall: float) -> dict[str, Any]:
-    from hmpc.training import load_dataset
+    from hmpc.data.dataset import load_dataset
 
     data = load_dataset(out)
     metas = [json.loads(p.read_text()) for p in sorted(out.glob("chunk_*/collection.json"))]

@@ -19,12 +19,13 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 
 from hmpc import keys
-from hmpc.candidates import CandidateSet
-from hmpc.controller import DecisionPolicy, SafetyMonitor, load_recipe
-from hmpc.cost import HapticCost
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.policy import DecisionPolicy, mpc_recipe
+from hmpc.mpc.safety import SafetyMonitor
 
 # Rollout outcomes that end a trial as a failure; a candidate that hits one is chosen only when
 # every candidate does (the minimum-J candidate otherwise).
@@ -110,7 +111,7 @@ class OraclePolicy(DecisionPolicy):
     hold the action; the safety monitor has the last word, as for the learned policy.
 
     Example:
-        >>> from hmpc.rollout import make_env
+        >>> from hmpc.eval.rollout import make_env
         >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=1)
         >>> oracle = OraclePolicy.from_recipe("recipes/mpc.yaml", env.base_env, horizon_steps=1)
         >>> env.append_transform(oracle.make_tensordict_primer())
@@ -138,7 +139,7 @@ class OraclePolicy(DecisionPolicy):
     ) -> OraclePolicy:
         """Cost, candidates, horizon (unless given), timing and safety from ``recipes/mpc.yaml``;
         the oracle plans for ``rows`` (default: all) of ``env``."""
-        recipe = load_recipe(recipe)
+        recipe = mpc_recipe(recipe)
         planner = OraclePlanner(
             env.config,
             len(range(env.batch_size[0])[rows or slice(None)]),

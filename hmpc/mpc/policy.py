@@ -31,8 +31,7 @@ Usage from a robot loop (B = 1; ``robot`` stands for your driver), through
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
-from enum import IntEnum
+from collections.abc import Mapping
 from pathlib import Path
 
 import torch
@@ -43,8 +42,7 @@ from torchrl.data import Bounded, Composite, Unbounded
 from torchrl.envs import TensorDictPrimer
 from torchrl.modules.planners import MPCPlannerBase
 
-from hmpc.candidates import CandidateSet
-from hmpc.cost import HapticCost
+from hmpc.config import UserError, load_recipe
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
@@ -52,154 +50,50 @@ from hmpc.keys import (
     CANDIDATE_INDEX,
     DECIDED,
     ESTIMATED_FORCE_MAP,
-    FORCE,
     HELD_ACTION,
     IS_INIT,
     MEAS_DIM,
     MEASUREMENT,
     MODEL_STATE,
     POLICY_STEP,
-    POS,
     STEPS_PER_DECISION,
     STOP_CAUSE,
     STOPPED,
 )
-from hmpc.model_env import HapticModelEnv, action_spec
-from hmpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
-from hmpc.recipe_yaml import parse_yaml
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
+from hmpc.mpc.safety import SafetyMonitor
 
 _RECIPE_SECTIONS = ("planner", "horizon_steps", "replan_every", "cost", "candidates", "safety")
 
 
-def load_recipe(recipe: Mapping | str | Path) -> dict:
-    """The MPC recipe as a dict: a mapping as is, or a YAML file such as ``recipes/mpc.yaml``."""
-    if isinstance(recipe, (str, Path)):
-        path = Path(recipe)
-        if not path.is_file():
-            raise FileNotFoundError(f"no MPC recipe at {path}")
-        recipe = parse_yaml(path.read_text())
-    if not isinstance(recipe, Mapping):
-        raise ValueError(f"an MPC recipe must be a mapping, got {type(recipe).__name__}")
+def mpc_recipe(recipe: Mapping | str | Path) -> dict:
+    """The MPC recipe (``recipes/mpc.yaml`` or a mapping), checked for its sections."""
+    where = str(recipe) if isinstance(recipe, (str, Path)) else "MPC recipe"
+    recipe = load_recipe(recipe)
     missing = [key for key in _RECIPE_SECTIONS if key not in recipe]
     if missing:
-        raise ValueError(f"MPC recipe is missing {missing}")
-    return dict(recipe)
+        raise UserError(f"{where}: MPC recipe is missing {missing}")
+    return recipe
 
 
 def load_model(checkpoints: Mapping | None) -> nn.Module:
     """The trained ``HapticModel`` from the recipe's ``checkpoints`` (estimator, predictor)."""
     paths = dict(checkpoints or {})
     if not paths.get("estimator") or not paths.get("predictor"):
-        raise ValueError(
+        raise UserError(
             "the MPC recipe names no model checkpoints: set checkpoints.estimator and "
             "checkpoints.predictor, or pass model="
         )
     for kind in ("estimator", "predictor"):
         if not Path(paths[kind]).is_file():
-            raise FileNotFoundError(f"{kind} checkpoint not found: {paths[kind]}")
+            raise UserError(f"{kind} checkpoint not found: {paths[kind]}")
     # Imported here: the controller itself only needs the model's API, not its implementation.
     from hmpc.modules import load_haptic_model
 
     return load_haptic_model(paths["estimator"], paths["predictor"])
-
-
-class StopCause(IntEnum):
-    """Why the safety monitor halted an env (``STOP_CAUSE``)."""
-
-    NONE = 0
-    FORCE = 1  # |F| at the end effector above max_force
-    WORKSPACE = 2  # gripper position outside the workspace box
-    INVALID = 3  # the measurement was not finite
-
-
-class SafetyMonitor(nn.Module):
-    """Halts an env on measurements alone: end-effector force or gripper position out of bounds.
-
-    Stateless: the latch (``stopped``, ``cause``) is passed in and returned, so that it can
-    travel in a tensordict. Once tripped, nothing a planner returns can clear it (only a new
-    trial does), and :meth:`gate` zeroes the action of every tripped env. It holds no
-    reference to any model.
-
-    Args:
-        max_force: limit on ``|F|`` (the measurement's force channels) [N].
-        workspace_low, workspace_high: the box the gripper position must stay in [m, torso frame].
-
-    Example:
-        >>> monitor = SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3)
-        >>> x = torch.zeros(2, 13)
-        >>> x[1, 7] = 12.0  # 12 N along X on env 1
-        >>> stopped, cause = monitor.check(x, *monitor.initial_latch(2))
-        >>> stopped[:, 0].tolist(), cause[:, 0].tolist()
-        ([False, True], [0, 1])
-        >>> monitor.gate(torch.full((2, 4), 0.1), stopped)[:, 0].tolist()
-        [0.10000000149011612, 0.0]
-        >>> monitor.check(torch.zeros(2, 13), stopped, cause)[0][:, 0].tolist()  # latched
-        [False, True]
-    """
-
-    def __init__(
-        self,
-        max_force: float,
-        workspace_low: Sequence[float],
-        workspace_high: Sequence[float],
-        device: torch.device | str = "cpu",
-    ) -> None:
-        super().__init__()
-        if not 0 < max_force < float("inf"):
-            raise ValueError(f"max_force must be a positive number of newtons, got {max_force!r}")
-        low = torch.as_tensor(workspace_low, dtype=torch.float32, device=device)
-        high = torch.as_tensor(workspace_high, dtype=torch.float32, device=device)
-        if low.shape != (3,) or high.shape != (3,):
-            raise ValueError("workspace_low and workspace_high must be 3 numbers each")
-        if not (torch.isfinite(low).all() and torch.isfinite(high).all() and (low < high).all()):
-            raise ValueError(f"workspace box needs finite low < high, got {low} and {high}")
-        self.max_force = float(max_force)
-        self.register_buffer("workspace_low", low)
-        self.register_buffer("workspace_high", high)
-
-    @classmethod
-    def from_config(cls, config: Mapping, device: torch.device | str = "cpu") -> SafetyMonitor:
-        """Builds the monitor from the ``safety`` section of ``recipes/mpc.yaml``."""
-        expected = {"max_force", "workspace_low", "workspace_high"}
-        if set(config) != expected:
-            raise ValueError(
-                f"safety section needs exactly {sorted(expected)}, got {sorted(config)}"
-            )
-        return cls(**config, device=device)
-
-    def initial_latch(self, batch_size: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """``stopped`` (B, 1) False and ``cause`` (B, 1) ``StopCause.NONE`` for new trials."""
-        device = self.workspace_low.device
-        return (
-            torch.zeros(batch_size, 1, dtype=torch.bool, device=device),
-            torch.zeros(batch_size, 1, dtype=torch.long, device=device),
-        )
-
-    def check(
-        self, measurement: torch.Tensor, stopped: torch.Tensor, cause: torch.Tensor
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """The latch (B, 1) after a (B, 13) measurement; a non-finite row trips ``INVALID``."""
-        x = measurement
-        invalid = ~torch.isfinite(x).all(dim=-1, keepdim=True)
-        force = x[:, FORCE].norm(dim=-1, keepdim=True) > self.max_force
-        position = x[:, POS]
-        outside = ((position < self.workspace_low) | (position > self.workspace_high)).any(
-            -1, keepdim=True
-        )
-        stopped, cause = stopped.clone(), cause.clone()
-        for reason, hit in (
-            (StopCause.INVALID, invalid),
-            (StopCause.FORCE, force & ~invalid),
-            (StopCause.WORKSPACE, outside & ~invalid),
-        ):
-            new = hit & ~stopped
-            cause[new] = int(reason)
-            stopped |= new
-        return stopped, cause
-
-    def gate(self, action: torch.Tensor, stopped: torch.Tensor) -> torch.Tensor:
-        """The action (B, 4) with every stopped env's row set to zero."""
-        return torch.where(stopped, torch.zeros_like(action), action)
 
 
 def check_replan_every(replan_every: int) -> int:
@@ -326,14 +220,14 @@ class HapticMPCPolicy(DecisionPolicy):
     scored candidate); every step it writes F's ``estimated_force_map``.
 
     Args:
-        planner: a planner on a :class:`~hmpc.model_env.HapticModelEnv` (``FixedSetPlanner``,
+        planner: a planner on a :class:`~hmpc.mpc.model_env.HapticModelEnv` (``FixedSetPlanner``,
             or torchrl's ``CEMPlanner`` / ``MPPIPlanner``); the env's model is F o G.
         safety: the monitor.
         replan_every: ``tau_p``, env steps between decisions.
 
     Example:
         >>> from hmpc.envs import DressingConfig
-        >>> from hmpc.rollout import make_env
+        >>> from hmpc.eval.rollout import make_env
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
         >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
         >>> policy = HapticMPCPolicy.from_recipe("recipes/mpc.yaml", model=model)
@@ -362,7 +256,7 @@ class HapticMPCPolicy(DecisionPolicy):
 
         ``model`` defaults to the recipe's checkpoints (``FileNotFoundError`` if missing).
         """
-        recipe = load_recipe(recipe)
+        recipe = mpc_recipe(recipe)
         if model is None:
             model = load_model(recipe.get("checkpoints"))
         env = HapticModelEnv(
@@ -416,43 +310,6 @@ class HapticMPCPolicy(DecisionPolicy):
         state[CANDIDATE_COST] = torch.where(due[:, None], plan.costs, state[CANDIDATE_COST])
         # Clamped to the action box (vx >= 0 included) whatever the planner returns.
         return self.env.action_spec.project(plan.action.detach().clone())
-
-
-class StraightLinePolicy(DecisionPolicy):
-    """Baseline: one constant action (default 0.1 m/s along +X), behind the same safety monitor.
-
-    Example:
-        >>> policy = StraightLinePolicy(SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3))
-        >>> td = policy.initial_state(1).update(
-        ...     {MEASUREMENT: torch.zeros(1, 13), IS_INIT: torch.ones(1, 1, dtype=torch.bool)})
-        >>> policy(td)[ACTION].tolist()
-        [[0.10000000149011612, 0.0, 0.0, 0.0]]
-    """
-
-    def __init__(
-        self,
-        safety: SafetyMonitor,
-        action: Sequence[float] = (0.1, 0.0, 0.0, 0.0),
-        replan_every: int = STEPS_PER_DECISION,
-    ) -> None:
-        constant = torch.as_tensor(action, dtype=torch.float32)
-        if not action_spec().is_in(constant):
-            raise ValueError(f"action {list(action)} is outside the action bounds (vx >= 0 ...)")
-        super().__init__(safety, replan_every, constant=constant)
-
-    @classmethod
-    def from_recipe(cls, recipe: Mapping | str | Path) -> StraightLinePolicy:
-        """The ``straight_line`` action and the ``safety`` section of ``recipes/mpc.yaml``."""
-        recipe = load_recipe(recipe)
-        action = (recipe.get("straight_line") or {}).get("action")
-        if action is None:
-            raise ValueError("MPC recipe is missing straight_line.action")
-        return cls(SafetyMonitor.from_config(recipe["safety"]), action, recipe["replan_every"])
-
-    def decide(
-        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
-    ) -> torch.Tensor:
-        return self.constant.expand(x.shape[0], ACTION_DIM)
 
 
 class StepController:

@@ -2,7 +2,7 @@
 
 Held-out RMSE says how close F o G's numbers are; MPC only needs the *ranking* of the 28
 candidates to be right where it matters. Here one model (the driver) runs Algorithm 1 in the
-simulator; at every decision the oracle (:class:`~hmpc.oracle.OraclePlanner`) scores all
+simulator; at every decision the oracle (:class:`~hmpc.mpc.oracle.OraclePlanner`) scores all
 candidates on exact clones of the true state, and every model under test scores them with its
 own F o G, each following the driver's trajectory in shadow (it estimates every measurement
 and commits the candidate the driver executed). A model's **regret** at a decision is the true
@@ -30,12 +30,13 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from hmpc import keys
-from hmpc.candidates import CandidateSet
-from hmpc.controller import HapticMPCPolicy, load_recipe
-from hmpc.cost import HapticCost
+from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
-from hmpc.oracle import OraclePlanner
-from hmpc.rollout import episode_summary, make_env, run_episodes
+from hmpc.eval.rollout import episode_summary, make_env, run_episodes
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.oracle import OraclePlanner
+from hmpc.mpc.policy import HapticMPCPolicy, mpc_recipe
 
 # Upper edges [N] of the true total arm force bins decisions are grouped by.
 FORCE_BINS_N = (1.0, 3.0, 6.0, float("inf"))
@@ -70,10 +71,10 @@ def score_decisions(
         share of trials the driver dressed).
     """
     if driver not in models:
-        raise ValueError(f"driver {driver!r} is not one of the models {sorted(models)}")
+        raise UserError(f"driver {driver!r} is not one of the models {sorted(models)}")
     if trials < 1 or max_steps < 1:
-        raise ValueError(f"trials and max_steps must be >= 1, got {trials} and {max_steps}")
-    recipe = load_recipe(recipe)
+        raise UserError(f"trials and max_steps must be >= 1, got {trials} and {max_steps}")
+    recipe = mpc_recipe(recipe)
     policies = {name: HapticMPCPolicy.from_recipe(recipe, model) for name, model in models.items()}
     env = make_env(DressingConfig(scenario=scenario), policies[driver], trials, seed=seed)
     oracle = OraclePlanner(

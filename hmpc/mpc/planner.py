@@ -1,4 +1,4 @@
-"""Planners over :class:`~hmpc.model_env.HapticModelEnv`: the paper's fixed set, CEM and MPPI.
+"""Planners over :class:`~hmpc.mpc.model_env.HapticModelEnv`: the paper's fixed set, CEM and MPPI.
 
 :class:`FixedSetPlanner` is the paper's planner (random shooting over a fixed set of 28 held
 actions, eq. (2)); torchrl's ``CEMPlanner`` and ``MPPIPlanner`` run unchanged on the same model
@@ -18,9 +18,9 @@ from tensordict import TensorDictBase
 from torch import nn
 from torchrl.modules.planners import CEMPlanner, MPCPlannerBase, MPPIPlanner
 
-from hmpc.candidates import CandidateSet, validate_candidates
 from hmpc.keys import ACTION, ACTION_DIM, CANDIDATE_COST, CANDIDATE_INDEX
-from hmpc.model_env import HapticModelEnv
+from hmpc.mpc.candidates import CandidateSet, validate_candidates
+from hmpc.mpc.model_env import HapticModelEnv
 
 PLANNERS = ("fixed_set", "cem", "mppi")
 
@@ -57,7 +57,7 @@ class FixedSetPlanner(MPCPlannerBase):
 
     Example:
         >>> from tensordict import TensorDict
-        >>> from hmpc.cost import HapticCost
+        >>> from hmpc.mpc.cost import HapticCost
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
         >>> import yaml
         >>> recipe = yaml.safe_load(open("recipes/mpc.yaml"))

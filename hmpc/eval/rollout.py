@@ -7,7 +7,8 @@ per env until every env is done (or ``max_steps``) and returns the ``(B, T)`` ro
 envs of one batched env with different policies (the rows of a results table).
 
 Example:
-    >>> from hmpc.controller import SafetyMonitor, StraightLinePolicy
+    >>> from hmpc.mpc.safety import SafetyMonitor
+    >>> from hmpc.mpc.scripted import StraightLinePolicy
     >>> from hmpc.envs import DressingConfig
     >>> policy = StraightLinePolicy(SafetyMonitor(10.0, [-0.3, -0.6, -0.4], [0.9, 0.9, 0.6]))
     >>> env = make_env(DressingConfig(scenario="catch"), policy, batch_size=2)
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import sys
 from collections.abc import Sequence
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -28,6 +30,7 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
 from tqdm.auto import tqdm
 
+from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
 
 # Rough first-use cost of the cloth solver per batch shape on a 2-core CPU (torch.compile).
@@ -36,6 +39,14 @@ COMPILE_NOTE = (
     "about 30 s per new batch shape on a 2-core CPU)"
 )
 _ANNOUNCED: set[tuple[int, ...]] = set()
+
+
+def env_config(fields: dict[str, Any], where: str) -> DressingConfig:
+    """``DressingConfig.from_dict`` whose mistakes are :class:`UserError` naming ``where``."""
+    try:
+        return DressingConfig.from_dict(fields)
+    except (TypeError, ValueError) as err:
+        raise UserError(f"{where}: {err}") from None
 
 
 def make_env(

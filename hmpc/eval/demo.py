@@ -22,16 +22,19 @@ import matplotlib.pyplot as plt  # noqa: E402
 import torch  # noqa: E402
 
 from hmpc import keys  # noqa: E402
-from hmpc.controller import (  # noqa: E402
-    HapticMPCPolicy,
-    StraightLinePolicy,
-    load_model,
-    load_recipe,
-)
-from hmpc.envs import DressingConfig, DressingEnv  # noqa: E402
+from hmpc.config import UserError  # noqa: E402
+from hmpc.envs import DressingEnv  # noqa: E402
 from hmpc.envs.dressing.env import GRIPPER_COLLISION  # noqa: E402
-from hmpc.oracle import OraclePolicy  # noqa: E402
-from hmpc.rollout import RowGroups, episode_summary, make_env, run_episodes  # noqa: E402
+from hmpc.eval.rollout import (  # noqa: E402
+    RowGroups,
+    env_config,
+    episode_summary,
+    make_env,
+    run_episodes,
+)
+from hmpc.mpc.oracle import OraclePolicy  # noqa: E402
+from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe  # noqa: E402
+from hmpc.mpc.scripted import StraightLinePolicy  # noqa: E402
 
 DEMO_KEYS = {
     "mpc",
@@ -52,7 +55,7 @@ def _policies(
     recipe: dict[str, Any], model, trials: int, env: DressingEnv
 ) -> list[tuple[str, Any]]:
     """Rows of the table, each driving ``trials`` consecutive envs of ``env``."""
-    mpc = load_recipe(recipe["mpc"])
+    mpc = mpc_recipe(recipe["mpc"])
     out = []
     for h in recipe["horizons"]:
         r = copy.deepcopy(mpc)
@@ -69,7 +72,7 @@ def _policies(
 def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]:
     trials = int(recipe["trials"])
     n_rows = len(recipe["horizons"]) + 1 + bool(recipe["oracle"])
-    config = DressingConfig.from_dict({"scenario": scenario, **recipe.get("env", {})})
+    config = env_config({"scenario": scenario, **recipe.get("env", {})}, "demo.env")
     label = scenario if recipe.get("progress", True) else None
     env = make_env(
         config, batch_size=trials * n_rows, seed=int(recipe["seed"]), progress=label is not None
@@ -179,7 +182,7 @@ def plot_scenario(res: dict[str, Any], out_dir: Path) -> list[str]:
 def run_demo(recipe: dict[str, Any]) -> dict[str, Any]:
     unknown = set(recipe) - DEMO_KEYS
     if unknown:
-        raise ValueError(f"unknown demo config key(s) {sorted(unknown)}")
+        raise UserError(f"unknown demo config key(s) {sorted(unknown)}")
     torch.set_num_threads(1)
     out_dir = Path(recipe["out_dir"])
     out_dir.mkdir(parents=True, exist_ok=True)
