@@ -27,6 +27,7 @@ from hmpc.envs import DressingEnv  # noqa: E402
 from hmpc.envs.dressing.env import GRIPPER_COLLISION  # noqa: E402
 from hmpc.eval.rollout import (  # noqa: E402
     RowGroups,
+    announce_compile,
     env_config,
     episode_summary,
     make_env,
@@ -64,7 +65,10 @@ def _policies(
     if recipe["oracle"]:
         rows = slice(len(out) * trials, (len(out) + 1) * trials)
         name = f"oracle {mpc['horizon_steps'] * keys.CONTROL_DT:.2f} s"
-        out.append((name, OraclePolicy.from_recipe(mpc, env, rows)))
+        oracle = OraclePolicy.from_recipe(mpc, env, rows)
+        if recipe.get("progress", True):
+            announce_compile(oracle.planner.shadow.batch_size)
+        out.append((name, oracle))
     out.append(("straight line", StraightLinePolicy.from_recipe(mpc)))
     return out
 

@@ -35,8 +35,8 @@ from hmpc.envs import DressingConfig, DressingEnv
 
 # Rough first-use cost of the cloth solver per batch shape on a 2-core CPU (torch.compile).
 COMPILE_NOTE = (
-    "hmpc: the first step compiles the cloth solver for batch {batch} (torch.compile, "
-    "about 30 s per new batch shape on a 2-core CPU)"
+    "hmpc: compiling the cloth solver for batch {batch} on first use (torch.compile, "
+    "about 30 s per new batch shape on a 2-core CPU; later runs in this process reuse it)"
 )
 _ANNOUNCED: set[tuple[int, ...]] = set()
 
@@ -47,6 +47,14 @@ def env_config(fields: dict[str, Any], where: str) -> DressingConfig:
         return DressingConfig.from_dict(fields)
     except (TypeError, ValueError) as err:
         raise UserError(f"{where}: {err}") from None
+
+
+def announce_compile(batch_size: int | Sequence[int] | torch.Size) -> None:
+    """Says on stderr, once per batch shape and process, that the solver compiles for it."""
+    shape = tuple(torch.Size([batch_size] if isinstance(batch_size, int) else batch_size))
+    if shape not in _ANNOUNCED:
+        _ANNOUNCED.add(shape)
+        print(COMPILE_NOTE.format(batch=shape), file=sys.stderr, flush=True)
 
 
 def make_env(
@@ -61,15 +69,13 @@ def make_env(
 
     ``progress``: say once per batch shape (on stderr) that the first step compiles the solver.
     """
+    if progress:
+        announce_compile(batch_size)
     env = TransformedEnv(DressingEnv(config, batch_size=batch_size, device=device, seed=seed))
     env.append_transform(InitTracker())
     primer = getattr(policy, "make_tensordict_primer", None)
     if primer is not None:
         env.append_transform(primer())
-    shape = tuple(env.batch_size)
-    if progress and shape not in _ANNOUNCED:
-        _ANNOUNCED.add(shape)
-        print(COMPILE_NOTE.format(batch=shape), file=sys.stderr)
     return env
 
 

@@ -114,7 +114,7 @@ class OraclePolicy(DecisionPolicy):
         >>> from hmpc.eval.rollout import make_env
         >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=1)
         >>> oracle = OraclePolicy.from_recipe("recipes/mpc.yaml", env.base_env, horizon_steps=1)
-        >>> env.append_transform(oracle.make_tensordict_primer())
+        >>> env = env.append_transform(oracle.make_tensordict_primer())
         >>> env.rollout(2, oracle)[keys.ACTION].shape
         torch.Size([1, 2, 4])
     """

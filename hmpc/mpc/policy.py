@@ -317,8 +317,9 @@ class StepController:
     state between calls: ``step(measurement) -> action``.
 
     Example:
-        >>> controller = StepController(StraightLinePolicy(SafetyMonitor(10.0, [-1.0] * 3,
-        ...                                                               [1.0] * 3)))
+        >>> from hmpc.mpc.scripted import StraightLinePolicy
+        >>> safety = SafetyMonitor(10.0, [-1.0] * 3, [1.0] * 3)
+        >>> controller = StepController(StraightLinePolicy(safety))
         >>> controller.step(torch.zeros(13)).tolist()
         [0.10000000149011612, 0.0, 0.0, 0.0]
         >>> x = torch.zeros(13)
