@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
+import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
+from torchrl.envs import ParallelEnv
 
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
@@ -113,3 +116,32 @@ def test_row_groups_drive_slices_of_one_env_and_episodes_end_at_done():
     # Only the MPC rows carry a moving estimator state; the straight line's rows keep zeros.
     h = rollout["next", keys.MODEL_STATE, keys.ESTIMATOR_H]
     assert h[0].abs().sum() > 0 and h[1].abs().sum() == 0
+
+
+def test_several_batch_dims_act_as_one_flat_batch():
+    policy = _policy()
+    flat = policy.initial_state(2)
+    flat[keys.MEASUREMENT] = torch.tensor([[0.0] * 13, [0.05] + [0.0] * 12])
+    flat[keys.IS_INIT] = torch.ones(2, 1, dtype=torch.bool)
+    nested = policy(flat.clone().reshape(2, 1))
+    expected = policy(flat.clone())
+    assert nested.batch_size == (2, 1)
+    torch.testing.assert_close(nested[keys.ACTION][:, 0], expected[keys.ACTION])
+    torch.testing.assert_close(
+        nested["next", keys.MODEL_STATE, keys.ESTIMATOR_H][:, 0],
+        expected["next", keys.MODEL_STATE, keys.ESTIMATOR_H],
+    )
+
+
+@pytest.mark.slow  # two worker processes, each compiling the solver: ~2 min on 2 cores
+def test_a_parallel_env_runs_the_policy():
+    policy = _policy()
+    make = functools.partial(make_env, CONFIG, policy, 1, progress=False)
+    env = ParallelEnv(2, make, mp_start_method="spawn")
+    try:
+        rollout = env.rollout(25, policy)
+    finally:
+        env.close()
+    assert rollout.batch_size == (2, 1, 25)
+    assert rollout[keys.POLICY_STEP][:, 0, :, 0].tolist() == [list(range(25))] * 2
+    assert rollout[keys.DECIDED][:, 0, :, 0].sum(-1).tolist() == [2, 2]

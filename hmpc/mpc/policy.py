@@ -166,6 +166,16 @@ class DecisionPolicy(TensorDictModuleBase):
 
     @torch.no_grad()
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        if tensordict.batch_dims == 1:
+            return self._step(tensordict)
+        # Several batch dims (e.g. a ParallelEnv of batched envs): one flat batch of envs.
+        flat = self._step(tensordict.reshape(-1))
+        for key in self.out_keys:
+            value = flat.get(key)
+            tensordict.set(key, value.reshape(*tensordict.batch_size, *value.shape[1:]))
+        return tensordict
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size[0]
         fresh = tensordict.get(IS_INIT).reshape(batch)
         state = tensordict.select(*self.state_keys).clone(recurse=False)
