@@ -139,8 +139,6 @@ class StepResult:
     diverged: torch.Tensor  # (B,) bool
 
 
-
-
 def _colours(R: int, n: int) -> list[tuple[int, int, torch.Tensor]]:
     """Every colour of the sweep, in sweep order: (block, colour, first ends (m,) in grid
     positions); a block of `SPRING_GRID` splits in two colours that share no vertex (the rule
@@ -173,7 +171,7 @@ def _torch_substep(
     v = v * torch.exp(-solver.damping * h)
     v[:, 2] -= cfg.gravity * h
     x = torch.where(free, x + v * h, target)
-    for (a, q, e, sign_a, sign_q) in solver._sweep:
+    for a, q, e, sign_a, sign_q in solver._sweep:
         d = x[q] - x[a]
         length = torch.linalg.vector_norm(d, dim=1, keepdim=True).clamp_min(1e-9)
         wa, wq = w[a], w[q]
@@ -183,9 +181,9 @@ def _torch_substep(
         ga, gq = sign_a * sd, sign_q * sd  # reactions on pinned ends (0 elsewhere)
         react[:3] += (ga + gq).sum(0)
         ra, rq = (x[a] - origin).unbind(1), (x[q] - origin).unbind(1)
-        react[3:] += (torch.stack(_cross(ra, ga.unbind(1)), 1) + torch.stack(
-            _cross(rq, gq.unbind(1)), 1
-        )).sum(0)
+        react[3:] += (
+            torch.stack(_cross(ra, ga.unbind(1)), 1) + torch.stack(_cross(rq, gq.unbind(1)), 1)
+        ).sum(0)
         x = x.index_add(0, a, -wa * sd).index_add(0, q, wq * sd)
     # Collision with Coulomb friction against the static arm.
     xs = x.unbind(1)
@@ -272,7 +270,7 @@ class ClothSolver:
         self.set_garments(list(garments))
 
     def set_garments(self, garments: Sequence[GarmentConfig]) -> None:
-        """Gives every env its garment (same topology as the solver's): springs, masses, friction."""
+        """Gives every env its garment (one topology): springs, masses, friction, damping."""
         for g in garments:
             if g.topology() != self.topology:
                 raise ValueError(
@@ -283,7 +281,9 @@ class ClothSolver:
         meshes = [_mesh(g) for g in garments]
         dev = self.device
         grid = self._grid.cpu()
-        k = torch.stack([spring_stiffness(m, g) for m, g in zip(meshes, garments)], -1)  # (E, B)
+        k = torch.stack(
+            [spring_stiffness(m, g) for m, g in zip(meshes, garments, strict=True)], -1
+        )  # (E, B)
         self._compliance = (1.0 / k).float().to(dev).contiguous()  # m/N
         self._rest = torch.stack([m.rest for m in meshes], -1).float().to(dev).contiguous()
         mass = torch.stack([m.mass[grid] for m in meshes], -1).float().to(dev)  # (V, B)
@@ -367,8 +367,12 @@ class ClothSolver:
                 target = grasp0 + s * (grasp1 - grasp0)
                 origin = (gripper_from + s * (gripper_to - gripper_from)).T
                 alpha = (self._compliance / (h * h))[:, None]
-                xs, vs = _torch_substep(self, xs, vs, target, origin, h, alpha, capsules, contact, react)
-        contact, diverged = _finish(xs, vs, contact, capsules, self.mass / (n * h * h), self._limits)
+                xs, vs = _torch_substep(
+                    self, xs, vs, target, origin, h, alpha, capsules, contact, react
+                )
+        contact, diverged = _finish(
+            xs, vs, contact, capsules, self.mass / (n * h * h), self._limits
+        )
 
         def to_mesh(t: torch.Tensor) -> torch.Tensor:  # (V, 3, B) grid -> (V, B, 3) mesh order
             return t.permute(0, 2, 1)[self._position_of]
@@ -397,9 +401,7 @@ def _finish(
     """
     finite = torch.isfinite(x).all(0).all(0) & torch.isfinite(v).all(0).all(0)
     fast = (v * v).sum(1).amax(0) > limits[0]
-    sdf, _ = _capsule_sdf(
-        torch.nan_to_num(x).unbind(1), capsules[0:3], capsules[3:6], capsules[6]
-    )
+    sdf, _ = _capsule_sdf(torch.nan_to_num(x).unbind(1), capsules[0:3], capsules[3:6], capsules[6])
     deep = sdf.amin(0) < limits[1]
     return contact * scale[:, None], ~finite | fast | deep
 

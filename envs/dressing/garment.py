@@ -100,7 +100,9 @@ class GarmentConfig:
         if self.n_rings < 4:
             raise ValueError(f"GarmentConfig.n_rings must be >= 4, got {self.n_rings}")
         if self.strip_rings < 0 or (self.strip_rings > 0) != (self.strip_width > 0):
-            raise ValueError("GarmentConfig: strip_rings >= 0, and > 0 exactly when strip_width > 0")
+            raise ValueError(
+                "GarmentConfig: strip_rings >= 0, and > 0 exactly when strip_width > 0"
+            )
         for name in (
             "opening_radius",
             "cuff_radius",

@@ -12,13 +12,22 @@ import ctypes
 import hashlib
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import torch
 
 SOURCE = Path(__file__).with_name("cloth_kernels.c")
 # -fno-math-errno lets sqrtf vectorise; no -ffast-math: NaN must stay NaN for divergence checks.
-FLAGS = ("-O3", "-march=native", "-std=c99", "-fPIC", "-shared", "-fno-math-errno", "-mprefer-vector-width=512")
+FLAGS = (
+    "-O3",
+    "-march=native",
+    "-std=c99",
+    "-fPIC",
+    "-shared",
+    "-fno-math-errno",
+    "-mprefer-vector-width=512",
+)
 
 _F = ctypes.c_float
 _I = ctypes.c_int
@@ -35,6 +44,11 @@ def _build() -> Path:
     if lib.exists():
         return lib
     cache.mkdir(parents=True, exist_ok=True)
+    print(
+        f"hmpc: building the cloth solver's C kernels into {lib} (once per machine, ~2 s)",
+        file=sys.stderr,
+        flush=True,
+    )
     tmp = lib.with_name(f"{lib.name}.{os.getpid()}.tmp")
     try:
         subprocess.run(
