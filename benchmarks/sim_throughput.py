@@ -1,9 +1,10 @@
 """Simulator throughput: env steps per second and simulated seconds per wall second.
 
 For each batch size B it times ``DressingEnv.step`` (full_arm start, straight pull, the physics
-of the shipped defaults) with the compiled solver and, as the in-run baseline, the eager one;
-then runs one process per core to measure the machine's combined throughput. Prints JSON with
-the median and spread (min/max over repetitions) of each measurement.
+of the shipped defaults) with the native (C) solver and, as the in-run baseline, the torch
+backend of the same solver; then runs one native process per core to measure the machine's
+combined throughput. Prints JSON with the median and spread (min/max over repetitions) of each
+measurement.
 
     python benchmarks/sim_throughput.py [--batch 1 8 32 128] [--reps 5] [--steps 10]
 """
@@ -24,11 +25,11 @@ from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 
 
-def time_env(batch: int, compiled: bool, steps: int, reps: int, device: str) -> list[float]:
+def time_env(batch: int, backend: str, steps: int, reps: int, device: str) -> list[float]:
     """Seconds per env step, one value per repetition (after one warm-up repetition)."""
     torch.set_num_threads(1)
     base = DressingConfig(scenario="full_arm")
-    cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, compile=compiled))
+    cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, backend=backend))
     env = DressingEnv(cfg, batch_size=batch, device=device)
     td = env.reset()
     action = torch.zeros(batch, keys.ACTION_DIM, device=device)
@@ -43,7 +44,7 @@ def time_env(batch: int, compiled: bool, steps: int, reps: int, device: str) -> 
             td = env.step(td)["next"]
         if device == "cuda":
             torch.cuda.synchronize()
-        if r > 0:  # the first repetition pays for compilation
+        if r > 0:  # the first repetition is a warm-up
             out.append((time.perf_counter() - t0) / steps)
     return out
 
@@ -70,7 +71,7 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument(
-        "--eager-max-batch", type=int, default=32, help="largest B for the (slow) eager baseline"
+        "--torch-max-batch", type=int, default=32, help="largest B for the (slow) torch baseline"
     )
     args = p.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -79,20 +80,19 @@ def main() -> None:
     for device in devices:
         for b in args.batch:
             row = {"device": device, "batch": b}
-            compiled = time_env(b, True, args.steps, args.reps, device)
-            row["compiled"] = summary(compiled, b)
-            if b <= args.eager_max_batch:
-                eager = time_env(b, False, args.steps, args.reps, device)
-                row["eager"] = summary(eager, b)
-                row["speedup_compiled_vs_eager"] = statistics.median(eager) / statistics.median(
-                    compiled
-                )
+            fast = "native" if device == "cpu" else "torch"
+            main = time_env(b, fast, args.steps, args.reps, device)
+            row[fast] = summary(main, b)
+            if device == "cpu" and b <= args.torch_max_batch:
+                ref = time_env(b, "torch", args.steps, args.reps, device)
+                row["torch"] = summary(ref, b)
+                row["speedup_native_vs_torch"] = statistics.median(ref) / statistics.median(main)
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
-                    per = pool.map(_worker, [(b, True, args.steps, args.reps, device)] * cores)
+                    per = pool.map(_worker, [(b, fast, args.steps, args.reps, device)] * cores)
                 # Every process ran the same repetitions concurrently: combine rep by rep.
                 combined = [max(s) for s in zip(*per, strict=True)]
-                row[f"compiled_{cores}_procs"] = summary(combined, b, cores)
+                row[f"native_{cores}_procs"] = summary(combined, b, cores)
             results.append(row)
             print(json.dumps(row), flush=True)
     print(

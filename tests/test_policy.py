@@ -56,7 +56,7 @@ def _algorithm_1_by_hand(policy: HapticMPCPolicy, steps: int) -> torch.Tensor:
 
 def test_env_rollout_gives_the_actions_of_the_step_loop():
     policy = _policy()
-    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    env = make_env(CONFIG, policy, batch_size=2, seed=0)
     rollout = env.rollout(25, policy)
     expected = _algorithm_1_by_hand(policy, 25)
     torch.testing.assert_close(rollout[keys.ACTION], expected, rtol=0, atol=0)
@@ -68,7 +68,7 @@ def test_env_rollout_gives_the_actions_of_the_step_loop():
 
 def test_a_collector_runs_the_policy_and_keeps_its_state_between_batches():
     policy = _policy()
-    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    env = make_env(CONFIG, policy, batch_size=2, seed=0)
     collector = Collector(
         env, policy, frames_per_batch=6, total_frames=12, auto_register_policy_transforms=False
     )
@@ -82,7 +82,7 @@ def test_a_collector_runs_the_policy_and_keeps_its_state_between_batches():
 
 def test_a_partial_reset_resets_only_that_envs_state():
     policy = _policy()
-    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    env = make_env(CONFIG, policy, batch_size=2, seed=0)
     td = env.reset()
     for _ in range(3):
         td = env.step(policy(td))
@@ -108,7 +108,7 @@ def test_a_partial_reset_resets_only_that_envs_state():
 def test_row_groups_drive_slices_of_one_env_and_episodes_end_at_done():
     mpc, line = _policy(), StraightLinePolicy.from_recipe(RECIPE)
     policy = RowGroups([mpc, line], rows=1)
-    env = make_env(CONFIG, policy, batch_size=2, seed=0, progress=False)
+    env = make_env(CONFIG, policy, batch_size=2, seed=0)
     rollout = run_episodes(env, policy, max_steps=30)
     assert rollout[keys.ACTION][1, :, 0].unique().tolist() == [0.10000000149011612]
     summary = episode_summary(rollout, [keys.SUCCESS])

@@ -75,9 +75,7 @@ def run_scenario(scenario: str, recipe: dict[str, Any], model) -> dict[str, Any]
     n_rows = len(recipe["horizons"]) + 1 + bool(recipe["oracle"])
     config = env_config({"scenario": scenario, **recipe.get("env", {})}, "demo.env")
     label = scenario if recipe.get("progress", True) else None
-    env = make_env(
-        config, batch_size=trials * n_rows, seed=int(recipe["seed"]), progress=label is not None
-    )
+    env = make_env(config, batch_size=trials * n_rows, seed=int(recipe["seed"]))
     policies = _policies(recipe, model, trials, env.base_env)
     policy = RowGroups([p for _, p in policies], rows=trials)
     env.append_transform(policy.make_tensordict_primer())
