@@ -122,9 +122,10 @@ def test_every_env_wears_its_own_material():
     # Hanging still: the gripper holds each garment's own weight.
     assert out.gripper_force[:, 2] == pytest.approx(-weight, rel=0.03)
     e = solver.mesh.stretch_edges
-    strain = torch.linalg.vector_norm(x[e[:, 0]] - x[e[:, 1]], dim=-1) / solver.mesh.stretch_rest[
-        :, None
-    ]
+    strain = (
+        torch.linalg.vector_norm(x[e[:, 0]] - x[e[:, 1]], dim=-1)
+        / solver.mesh.stretch_rest[:, None]
+    )
     assert (strain[:, 2] - 1).abs().mean() > 5 * (strain[:, 0] - 1).abs().mean()
     # The default env alone, with the same start, takes the same steps.
     alone, x1 = hanging([base], cfg)
