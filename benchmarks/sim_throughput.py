@@ -71,7 +71,7 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=5)
     p.add_argument("--steps", type=int, default=10)
     p.add_argument(
-        "--torch-max-batch", type=int, default=32, help="largest B for the (slow) torch baseline"
+        "--torch-max-batch", type=int, default=1, help="largest B for the (slow) torch baseline"
     )
     args = p.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])

@@ -9,6 +9,7 @@ value) and an unknown key is an error.
     hmpc evaluate --predictor P.pt --dataset data/dressing --split val   # model selection
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
     hmpc demo [recipes/demo.yaml]
+    hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
 answered with one line on stderr naming the file or key, and exit status 2.
@@ -72,6 +73,12 @@ def _run(argv: list[str] | None) -> int:
     dq.add_argument("--max-steps", type=int, default=1500)
     dq.add_argument("--seed", type=int, default=0)
     dq.add_argument("--out", default="outputs/decisions.json")
+    cs = sub.add_parser(
+        "check-scenarios", help="straight +X pulls: are catch and full_arm caught as in the paper?"
+    )
+    cs.add_argument("participants", nargs="?", default="recipes/participants.yaml")
+    cs.add_argument("--list", default="evaluation", help="which participant list of the file")
+    cs.add_argument("--out", default="outputs/scenario_check.json")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -110,6 +117,15 @@ def _run(argv: list[str] | None) -> int:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=1))
         print(json.dumps(report, indent=1))
+    elif args.command == "check-scenarios":
+        from hmpc.eval.scenario_check import check_scenarios
+
+        report = check_scenarios(args.participants, args.list)
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps(report, indent=1))
+        for scenario in ("catch", "full_arm"):
+            print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
+        print(f"rows: {args.out}")
     elif args.command == "demo":
         from hmpc.eval.demo import run_demo
 

@@ -265,6 +265,20 @@ class DressingEnv(EnvBase):
         self.solver.set_garments(self.garments)
         self._settle(changed)
 
+    def set_participants(self, participants: list[Anthropometry]) -> None:
+        """Gives env b the arm ``participants[b]`` (rebuilt in its SAPIEN scene) from the next
+        reset on; with ``randomize_participant`` set, resets draw new arms over these."""
+        if len(participants) != self.batch_size[0]:
+            raise ValueError(
+                f"set_participants needs one participant per env ({self.batch_size[0]}), "
+                f"got {len(participants)}"
+            )
+        for b, arm in enumerate(participants):
+            if arm != self.participants[b]:
+                self.participants[b] = arm
+                self.scenes[b].build_arm(arm)
+        self._load_arms(torch.ones(self.batch_size[0], dtype=torch.bool))
+
     def _randomize_garments(self, mask: torch.Tensor) -> None:
         ranges = self.config.randomize_garment
         if not ranges or not mask.any():
