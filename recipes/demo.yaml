@@ -5,7 +5,8 @@ checkpoints:                   # the shipped pair (README: how it was trained)
   predictor: checkpoints/predictor.pt
 scenarios: [full_arm, catch]
 horizons: [1, 5, 20]           # env steps: 0.01, 0.05, 0.2 s
-oracle: true                   # add the oracle row (candidates scored on the true simulator)
+oracle: false                  # true adds the oracle row (28 clones of the true simulator per
+                               # decision: ~8x the demo's simulation, past make demo's 5 minutes)
 trials: 2                      # per scenario and controller
 max_steps: 1500                # 15 s
 seed: 0

@@ -17,7 +17,12 @@ def test_demo_runs_on_the_shipped_checkpoint(tmp_path, monkeypatch):
     monkeypatch.chdir(ROOT)
     recipe = yaml.safe_load((ROOT / "recipes" / "demo.yaml").read_text())
     recipe.update(
-        trials=1, max_steps=60, scenarios=["catch"], out_dir=str(tmp_path), progress=False
+        trials=1,
+        max_steps=60,
+        scenarios=["catch"],
+        oracle=True,
+        out_dir=str(tmp_path),
+        progress=False,
     )
     report = run_demo(recipe)
     rows = report["scenarios"]["catch"]
