@@ -17,6 +17,3 @@ env:                      # hmpc.envs.DressingConfig fields
   force_limit: 20.0       # N: collection keeps forces past the controller's 10 N stop
   pose_jitter: 0.01
   max_steps: 100000       # trials end after `steps`, not by truncation
-  solver:
-    max_speed: 5.0        # m/s: the shipped dataset's stricter divergence test (it also drops
-                          # transient contact spikes); kept so that reruns and resumes match it
