@@ -510,11 +510,7 @@ class DressingEnv(EnvBase):
                 f"state and participants must have batch size {tuple(self.batch_size)}, got "
                 f"{tuple(state.batch_size)} and {len(participants)} participants"
             )
-        for b, arm in enumerate(participants):
-            if arm != self.participants[b]:
-                self.participants[b] = arm
-                self.scenes[b].build_arm(arm)
-        self._load_arms(torch.ones(self.batch_size[0], dtype=torch.bool))
+        self.set_participants(participants)
         self._x.copy_(state["cloth_x"].transpose(0, 1))
         self._v.copy_(state["cloth_v"].transpose(0, 1))
         self._pos = state["gripper_position"].clone()
