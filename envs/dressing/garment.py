@@ -88,7 +88,10 @@ class GarmentConfig:
     shear_stiffness: float = 50.0  # N/m
     bend_stiffness: float = 3.0  # N/m per skip-one spring
     hem_bend_stiffness: float = 1.0e4  # N/m: the stitched seam keeps the armhole round
-    friction: float = 0.5  # Coulomb coefficient against skin (0.4-0.65)
+    # Coulomb coefficient against skin, measured 0.4-0.65. The top of the range: chosen on the
+    # validation participants, where 0.5 let the hooked seam slide up and over the fist in
+    # every catch and 0.65 holds it (docs/results.md).
+    friction: float = 0.65
     damping: float = 1.0  # 1/s, air drag
     grasp_half_width: int = 2
 
