@@ -87,8 +87,7 @@ def _capsule_sdf(
     """Distance (V, B) from points x (3 x (V, B)) to the union of capsules, and unit normals.
 
     Capsule ends a, b are (3, C, B), radius (C, B). One capsule at a time with a running minimum:
-    no (V, B, C, 3) intermediate, and compiled the whole union is one loop. Ties keep the first
-    capsule, as ``min`` does.
+    no (V, B, C, 3) intermediate. Ties keep the first capsule, as ``min`` does.
     """
     best: list[torch.Tensor] = []  # sdf, d (3), dist of the nearest capsule so far
     for c in range(a.shape[1]):

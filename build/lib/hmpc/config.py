@@ -1,0 +1,135 @@
+"""The one recipe loader: YAML files that compose by reference, and one override rule.
+
+- **YAML 1.2 numbers.** PyYAML follows YAML 1.1, where a float needs a dot: ``1e-5`` is read as
+  the *string* ``"1e-5"``. :class:`RecipeLoader` also reads exponent-only numbers as floats.
+- **References.** A section written ``{from: recipes/mpc.yaml}`` is the section of the same name
+  in that file (paths relative to the working directory), so a number lives in one recipe.
+- **Overrides.** ``--set a.b=value`` (:func:`parse_overrides`) sets an existing key; a key the
+  recipe does not have is an error that names it (:func:`apply_overrides`).
+
+Mistakes in what a user gives (a file, a key, a value) raise :class:`UserError`; the ``hmpc``
+command prints its one-line message and exits with status 2.
+
+Example:
+    >>> parse_yaml("lr: 1e-4\\nname: run1e5\\nn: 3")
+    {'lr': 0.0001, 'name': 'run1e5', 'n': 3}
+    >>> recipe = {"optim": {"lr": 0.001}, "candidates": {"from": "recipes/mpc.yaml"}}
+    >>> recipe = load_recipe(recipe, parse_overrides(["optim.lr=1e-4"]))
+    >>> recipe["optim"], len(recipe["candidates"]["directions"])
+    ({'lr': 0.0001}, 7)
+    >>> load_recipe(recipe, {"optim.lr_typo": 1.0})
+    Traceback (most recent call last):
+    ...
+    hmpc.config.UserError: recipe: unknown key 'optim.lr_typo'
+"""
+
+from __future__ import annotations
+
+import copy
+import re
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+
+class UserError(ValueError):
+    """A mistake in what the user gave (a file, a recipe key or value): a one-line message."""
+
+
+class RecipeLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that also reads ``1e-5`` / ``-2E+3`` as floats."""
+
+
+RecipeLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?[0-9]+[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def parse_yaml(text: str) -> Any:
+    """``yaml.safe_load`` with :class:`RecipeLoader`."""
+    return yaml.load(text, Loader=RecipeLoader)  # noqa: S506 - a SafeLoader subclass
+
+
+def read_yaml(path: str | Path) -> dict[str, Any]:
+    """A YAML mapping from a file; :class:`UserError` if it is missing, invalid or not a mapping."""
+    path = Path(path)
+    if not path.is_file():
+        raise UserError(f"recipe not found: {path}")
+    try:
+        data = parse_yaml(path.read_text())
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise UserError(f"{path}: not valid YAML{where}") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise UserError(f"{path}: a recipe must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def resolve_references(recipe: dict[str, Any], where: str = "recipe") -> dict[str, Any]:
+    """Replaces every ``{from: FILE}`` section by the section of the same name in ``FILE``."""
+    out = {}
+    for key, value in recipe.items():
+        if isinstance(value, Mapping) and set(value) == {"from"}:
+            source = resolve_references(read_yaml(value["from"]), str(value["from"]))
+            if key not in source:
+                raise UserError(f"{where}: {key}.from: {value['from']} has no {key!r} section")
+            value = source[key]
+        elif isinstance(value, Mapping):
+            value = resolve_references(dict(value), where)
+        out[key] = value
+    return out
+
+
+def parse_overrides(items: list[str]) -> dict[str, Any]:
+    """``["a.b=1e-4", ...]`` -> ``{"a.b": 0.0001, ...}`` (values read as YAML)."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise UserError(f"--set expects KEY=VALUE, got {item!r}")
+        try:
+            out[key] = parse_yaml(value)
+        except yaml.YAMLError:
+            raise UserError(f"--set {key}: {value!r} is not a valid YAML value") from None
+    return out
+
+
+def apply_overrides(
+    recipe: dict[str, Any], overrides: Mapping[str, Any], where: str = "recipe"
+) -> dict[str, Any]:
+    """Sets dotted keys in a nested recipe (a mapping value updates a section); every key must
+    already exist in the recipe."""
+    for dotted, value in overrides.items():
+        node = recipe
+        *parents, leaf = dotted.split(".")
+        for part in parents:
+            if not isinstance(node.get(part), dict):
+                raise UserError(f"{where}: unknown key {dotted!r}")
+            node = node[part]
+        if leaf not in node:
+            raise UserError(f"{where}: unknown key {dotted!r}")
+        if isinstance(value, Mapping) and isinstance(node[leaf], dict):
+            apply_overrides(recipe, {f"{dotted}.{k}": v for k, v in value.items()}, where)
+            continue
+        node[leaf] = value
+    return recipe
+
+
+def load_recipe(
+    recipe: Mapping | str | Path, overrides: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """A recipe (a YAML file or a mapping) with its references resolved and ``overrides`` set."""
+    if isinstance(recipe, (str, Path)):
+        where, data = str(recipe), read_yaml(recipe)
+    elif isinstance(recipe, Mapping):
+        where, data = "recipe", copy.deepcopy(dict(recipe))
+    else:
+        raise UserError(f"a recipe must be a mapping or a file, got {type(recipe).__name__}")
+    return apply_overrides(resolve_references(data, where), overrides or {}, where)

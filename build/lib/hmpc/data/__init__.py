@@ -1,0 +1,1 @@
+"""Data: self-supervised collection and the trial datasets on disk (loading, checks, splits)."""

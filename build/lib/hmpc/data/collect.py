@@ -1,0 +1,288 @@
+"""Self-supervised data collection: random actions at 5 Hz in the ``random`` scenario.
+
+No reward and no goal (paper Sec. III): each trial starts at a random pose in front of a random
+participant's fist and a new random action is drawn every 0.2 s. Half the draws are one of the
+planner's 28 candidates (perturbed), half are uniform over a box around them, so the data covers
+the candidates and the velocities and yaw changes around them.
+
+Storage: ``out_dir/chunk_00000/ ...`` — one memory-mapped TensorDict per chunk of trials, in
+the format `hmpc.train.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
+written to a temporary folder and renamed when complete, so an interrupted job loses at most
+the chunks in flight; rerunning the same command skips finished chunks and, because chunk
+``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. A trial
+that diverged (``sim_error``), drove the gripper into the arm, left the workspace or hit the
+collection force limit is marked invalid and counted by reason; it is never part of the clean
+data.
+
+Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
+``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
+``anthropometry`` (8 lengths, `ANTHROPOMETRY_RANGES` order).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import shutil
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.envs import Transform
+from tqdm.auto import tqdm
+
+from hmpc import keys
+from hmpc.config import UserError, load_recipe
+from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.eval.rollout import env_config, make_env, run_episodes
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.policy import DecisionPolicy
+
+COLLECT_KEYS = {
+    "out_dir",
+    "trials",
+    "trials_per_chunk",
+    "workers",
+    "steps",
+    "seed",
+    "device",
+    "candidate_fraction",
+    "perturbation",
+    "uniform_low",
+    "uniform_high",
+    "candidates",
+    "env",
+    "progress",
+}
+EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
+# Observation entries stored per step, next to the action.
+RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
+
+
+class RandomDecisionPolicy(DecisionPolicy):
+    """Draws a new random action every ``hold`` steps and repeats it in between (no monitor:
+    collection keeps the forces past the controller's stop).
+
+    Example:
+        >>> candidates = torch.tensor([[0.1, 0.0, 0.0, 0.0]])
+        >>> cfg = {"candidate_fraction": 1.0, "perturbation": 0.0,
+        ...        "uniform_low": [0.0] * 4, "uniform_high": [0.0] * 4}
+        >>> policy = RandomDecisionPolicy(candidates, cfg, torch.Generator().manual_seed(0))
+        >>> policy.draw(2).tolist()
+        [[0.10000000149011612, 0.0, 0.0, 0.0], [0.10000000149011612, 0.0, 0.0, 0.0]]
+    """
+
+    def __init__(
+        self,
+        candidates: torch.Tensor,
+        cfg: dict[str, Any],
+        generator: torch.Generator,
+        hold: int = keys.STEPS_PER_DECISION,
+    ):
+        super().__init__(None, hold)
+        self.candidates, self.cfg, self.g = candidates, cfg, generator
+        self.low = torch.tensor(cfg["uniform_low"])
+        self.high = torch.tensor(cfg["uniform_high"])
+
+    def draw(self, n: int) -> torch.Tensor:
+        """n new random actions (B, 4)."""
+        pick = torch.randint(len(self.candidates), (n,), generator=self.g)
+        cand = self.candidates[pick] + self.cfg["perturbation"] * torch.randn(
+            n, keys.ACTION_DIM, generator=self.g
+        ) * torch.tensor([1.0, 1.0, 1.0, 0.1])
+        uni = self.low + (self.high - self.low) * torch.rand(n, keys.ACTION_DIM, generator=self.g)
+        use_cand = torch.rand(n, 1, generator=self.g) < self.cfg["candidate_fraction"]
+        a = torch.where(use_cand, cand, uni)
+        a[:, 0] = a[:, 0].clamp_min(0.0)  # the +X hemisphere, like the planner's set
+        return a
+
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        return self.draw(x.shape[0])
+
+
+class FixedLengthTrials(Transform):
+    """Collection trials run a fixed number of steps whatever happens: ``done`` is cleared, so
+    ``env.rollout`` neither stops nor resets; the flags that would have ended a trial stay in
+    the data (and mark it invalid)."""
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        for key in ("done", "terminated", "truncated"):
+            next_tensordict.set(key, torch.zeros_like(next_tensordict.get(key)))
+        return next_tensordict
+
+
+def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
+    """Simulates chunk ``index`` (seed ``cfg['seed'] + index``) and writes it atomically."""
+    torch.set_num_threads(1)
+    cfg = load_recipe(cfg)
+    out = Path(cfg["out_dir"])
+    final, tmp = out / f"chunk_{index:05d}", out / f".tmp_chunk_{index:05d}"
+    seed = int(cfg["seed"]) + index
+    n = min(cfg["trials_per_chunk"], cfg["trials"] - index * cfg["trials_per_chunk"])
+    env_cfg = env_config(
+        {"scenario": "random", "randomize_participant": True, **cfg.get("env", {})}, "collect.env"
+    )
+    generator = torch.Generator().manual_seed(seed)
+    candidates = CandidateSet.from_config(cfg["candidates"]).actions
+    policy = RandomDecisionPolicy(candidates, cfg, generator)
+    env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
+    env.append_transform(FixedLengthTrials())
+    t0 = time.perf_counter()
+    rollout = run_episodes(env, policy, cfg["steps"], until_done=False).cpu()
+    wall = time.perf_counter() - t0
+    # What ended each trial first (index into EXCLUSION_REASONS; -1: nothing): the env keeps
+    # stepping a finished trial, and only the first reason counts.
+    first = torch.stack(
+        [_first_step(rollout["next", r][..., 0]) for r in EXCLUSION_REASONS], -1
+    )  # (n, reasons)
+    reached = first.amin(-1)
+    reason = torch.where(reached < cfg["steps"], first.argmin(-1), -1)
+    data = TensorDict({k: rollout[k].clone() for k in (*RECORDED, keys.ACTION)}, batch_size=[n])
+    data[keys.VALID] = reason < 0
+    data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
+    participants = env.base_env.participants
+    data[keys.ANTHROPOMETRY] = torch.tensor(
+        [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in participants],
+        dtype=torch.float32,
+    )
+    if tmp.exists():
+        shutil.rmtree(tmp)
+    data.memmap(tmp)
+    meta = {
+        "chunk": index,
+        "seed": seed,
+        "trials": n,
+        "steps": cfg["steps"],
+        "wall_s": wall,
+        "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
+        "env": dataclasses.asdict(env_cfg),
+        "participants": [dataclasses.asdict(p) for p in participants],
+        **provenance(),
+    }
+    (tmp / "collection.json").write_text(json.dumps(meta, indent=1))
+    os.replace(tmp, final)
+    return meta
+
+
+def _first_step(flag: torch.Tensor) -> torch.Tensor:
+    """(n,) first step at which a (n, T) flag is set; T where it never is."""
+    steps = flag.shape[-1]
+    index = torch.arange(steps).expand_as(flag)
+    return torch.where(flag, index, steps).amin(-1)
+
+
+def provenance() -> dict[str, Any]:
+    import tensordict
+    import torchrl
+
+    try:
+        rev = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            check=False,
+        ).stdout.strip()
+    except OSError:
+        rev = ""
+    return {
+        "versions": {
+            "torch": torch.__version__,
+            "torchrl": torchrl.__version__,
+            "tensordict": tensordict.__version__,
+            "python": platform.python_version(),
+        },
+        "git_revision": rev or "unknown",
+    }
+
+
+def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
+    """The collection recipe with its references resolved; :class:`UserError` on a mistake."""
+    cfg = load_recipe(cfg)
+    unknown = set(cfg) - COLLECT_KEYS
+    if unknown:
+        raise UserError(
+            f"unknown collect config key(s) {sorted(unknown)}; "
+            f"expected some of {sorted(COLLECT_KEYS)}"
+        )
+    for k in ("trials", "trials_per_chunk", "workers", "steps"):
+        if not isinstance(cfg[k], int) or cfg[k] < 1:
+            raise UserError(f"collect.{k} must be an int >= 1, got {cfg[k]!r}")
+    if cfg["steps"] % keys.STEPS_PER_DECISION:
+        raise UserError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
+    env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # fail early
+    return cfg
+
+
+def collect(cfg: dict[str, Any]) -> dict[str, Any]:
+    """Runs (or resumes) a collection; returns and writes the summary (``summary.json``)."""
+    cfg = check_collect_config(cfg)
+    out = Path(cfg["out_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    n_chunks = math.ceil(cfg["trials"] / cfg["trials_per_chunk"])
+    todo = [i for i in range(n_chunks) if not (out / f"chunk_{i:05d}" / "collection.json").exists()]
+    t0 = time.perf_counter()
+    bar = tqdm(
+        total=cfg["trials"],
+        unit="trial",
+        disable=not cfg.get("progress", True),
+        desc="collect",
+        initial=(n_chunks - len(todo)) * cfg["trials_per_chunk"],
+    )
+    if todo:
+        if cfg["workers"] == 1:
+            for i in todo:
+                bar.update(collect_chunk(i, cfg)["trials"])
+        else:
+            with mp.get_context("spawn").Pool(cfg["workers"]) as pool:
+                jobs = [pool.apply_async(collect_chunk, (i, cfg)) for i in todo]
+                for job in jobs:
+                    bar.update(job.get()["trials"])
+    bar.close()
+    summary = summarize(out, time.perf_counter() - t0)
+    (out / "summary.json").write_text(json.dumps(summary, indent=1))
+    return summary
+
+
+def summarize(out: Path, wall: float) -> dict[str, Any]:
+    from hmpc.data.dataset import load_dataset
+
+    data = load_dataset(out)
+    metas = [json.loads(p.read_text()) for p in sorted(out.glob("chunk_*/collection.json"))]
+    valid = data[keys.VALID].reshape(-1)
+    force = torch.linalg.vector_norm(data[keys.MEASUREMENT][valid][..., keys.FORCE], dim=-1)
+    total_map = data[keys.FORCE_MAP][valid].sum(-1)
+    excluded = {r: sum(m["excluded"][r] for m in metas) for r in EXCLUSION_REASONS}
+    return {
+        "trials": int(valid.numel()),
+        "valid_trials": int(valid.sum()),
+        "steps": int(valid.sum()) * int(data[keys.MEASUREMENT].shape[1]),
+        "excluded": excluded,
+        "gripper_force_N": _stats(force),
+        "arm_force_N": _stats(total_map),
+        "simulated_s": int(valid.numel()) * data[keys.MEASUREMENT].shape[1] * keys.CONTROL_DT,
+        "wall_s_this_run": wall,
+        "chunk_wall_s_total": sum(m["wall_s"] for m in metas),
+    }
+
+
+def _stats(x: torch.Tensor) -> dict[str, float]:
+    if x.numel() == 0:
+        return {}
+    flat = x.reshape(-1).float()
+    return {
+        "mean": float(flat.mean()),
+        "p50": float(flat.median()),
+        "p99": float(flat.quantile(0.99)) if flat.numel() < 2**24 else float("nan"),
+        "max": float(flat.max()),
+    }

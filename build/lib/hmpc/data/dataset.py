@@ -1,0 +1,247 @@
+"""Trial datasets on disk: loading, checks, fingerprints, splits and decision steps.
+
+A dataset is a ``TensorDict`` with batch size ``(N,)``, one entry per trial::
+
+    measurement  (N, T, 13) float32   hmpc.keys.MEASUREMENT, raw units
+    force_map    (N, T, 37) float32   hmpc.keys.FORCE_MAP, newtons
+    action       (N, T, 4)  float32   hmpc.keys.ACTION
+    valid        (N,) bool            hmpc.keys.VALID: trials with False are never used
+    participant  (N,) int64           hmpc.keys.PARTICIPANT, optional (splits by participant)
+    anthropometry (N, D) float32      optional (splits by body type, ``anthropometry_groups``)
+
+T is a multiple of 20 and the same for every trial. ``action[:, t]`` is applied after
+``measurement[:, t]`` is observed (TorchRL convention: ``measurement[:, t + 1]`` is its result)
+and is held over each block ``t in [20 j, 20 j + 20)``. Other keys are ignored. Invalid trials
+may hold NaN; valid ones must be finite.
+
+On disk (:func:`load_dataset`) a dataset is a directory of chunks ``chunk_*/`` (sorted by
+name), each written with ``td.memmap(path)`` from such a TensorDict of batch ``(n,)``
+(``valid``/``participant`` may also be ``(n, 1)``), read back with ``TensorDict.load_memmap``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import re
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from hmpc.config import UserError
+from hmpc.keys import (
+    ACTION,
+    ACTION_DIM,
+    ANTHROPOMETRY,
+    FORCE_MAP,
+    IS_INIT,
+    MEAS_DIM,
+    MEASUREMENT,
+    N_TAXELS,
+    PARTICIPANT,
+    STEPS_PER_DECISION,
+    VALID,
+)
+
+# Targets live under their own keys: the modules write FORCE_MAP/PREDICTED_MEASUREMENTS.
+TARGET_MEASUREMENTS = "target_measurements"  # (J, 20, 13) in decision-step data
+
+
+def load_dataset(path: str | Path) -> TensorDict:
+    """Concatenate the memory-mapped chunks ``path/chunk_*/`` into one in-memory dataset."""
+    path = Path(path)
+    chunks = sorted(p for p in path.glob("chunk_*") if p.is_dir())
+    if not chunks:
+        raise UserError(f"no dataset at {path}: no chunk_*/ directories (run hmpc collect)")
+    parts = []
+    for chunk in chunks:
+        try:
+            td = TensorDict.load_memmap(chunk)
+        except Exception as err:  # tensordict raises KeyError/OSError/RuntimeError here
+            raise UserError(
+                f"chunk {chunk} is corrupt or partial ({err!r}); delete it and "
+                "rerun the collection to regenerate it"
+            ) from err
+        for key in (MEASUREMENT, FORCE_MAP, ACTION, VALID):
+            if key not in td.keys():
+                raise UserError(f"{chunk} has no {key!r} entry")
+        n = td.batch_size[0]
+        trials = {key: td[key].clone() for key in (MEASUREMENT, FORCE_MAP, ACTION)}
+        trials[VALID] = td[VALID].reshape(n).clone()
+        if PARTICIPANT in td.keys():
+            trials[PARTICIPANT] = td[PARTICIPANT].reshape(n).clone()
+        if ANTHROPOMETRY in td.keys():
+            trials[ANTHROPOMETRY] = td[ANTHROPOMETRY].clone()
+        parts.append(TensorDict(trials, batch_size=[n]))
+    lengths = {p[MEASUREMENT].shape[1] for p in parts}
+    if len(lengths) != 1:
+        raise UserError(f"chunks in {path} have different trial lengths {sorted(lengths)}")
+    for key in (PARTICIPANT, ANTHROPOMETRY):
+        if len({key in p.keys() for p in parts}) != 1:
+            raise UserError(f"only some chunks in {path} have a {key!r} entry")
+    dataset = torch.cat(parts, dim=0)
+    try:
+        check_dataset(dataset)
+    except UserError as err:
+        raise UserError(f"{path}: {err}") from None
+    return dataset
+
+
+def check_dataset(dataset: TensorDictBase) -> None:
+    """Raise ``ValueError`` naming the first problem with a trial dataset (see module doc)."""
+    if not isinstance(dataset, TensorDictBase) or dataset.batch_dims != 1:
+        raise UserError("dataset must be a TensorDict with batch size (N,)")
+    n = dataset.batch_size[0]
+    for key in (MEASUREMENT, FORCE_MAP, ACTION, VALID):
+        if key not in dataset.keys():
+            raise UserError(f"dataset is missing {key!r}")
+    t = dataset[MEASUREMENT].shape[1] if dataset[MEASUREMENT].ndim == 3 else -1
+    for key, dim in ((MEASUREMENT, MEAS_DIM), (FORCE_MAP, N_TAXELS), (ACTION, ACTION_DIM)):
+        if tuple(dataset[key].shape) != (n, t, dim):
+            raise UserError(f"dataset[{key!r}] must be (N, T, {dim}), got {dataset[key].shape}")
+    if t < STEPS_PER_DECISION or t % STEPS_PER_DECISION:
+        raise UserError(f"trial length T={t} must be a positive multiple of {STEPS_PER_DECISION}")
+    if dataset[VALID].shape != (n,) or dataset[VALID].dtype != torch.bool:
+        raise UserError(f"dataset[{VALID!r}] must be a (N,) bool tensor")
+    if PARTICIPANT in dataset.keys() and dataset[PARTICIPANT].shape != (n,):
+        raise UserError(f"dataset[{PARTICIPANT!r}] must have shape (N,)")
+    valid = dataset[VALID]
+    if not valid.any():
+        raise UserError("dataset has no valid trial")
+    for key in (MEASUREMENT, FORCE_MAP, ACTION):
+        finite = torch.isfinite(dataset[key][valid]).flatten(1).all(1)
+        if not finite.all():
+            bad = valid.nonzero().squeeze(1)[~finite][0].item()
+            raise UserError(f"valid trial {bad} has NaN/inf in {key!r}")
+
+
+def dataset_fingerprint(dataset: TensorDictBase) -> str:
+    """Content hash of the entries training reads, e.g. ``'blake2b:3f9c...:N=96,T=100'``."""
+    digest = hashlib.blake2b(digest_size=16)
+    for key in (MEASUREMENT, FORCE_MAP, ACTION, VALID, PARTICIPANT):
+        if key not in dataset.keys():
+            continue
+        tensor = dataset[key].detach().cpu().contiguous()
+        digest.update(f"{key}:{tensor.dtype}:{tuple(tensor.shape)}".encode())
+        digest.update(tensor.view(-1).view(torch.uint8).numpy())
+    n, t = dataset[MEASUREMENT].shape[:2]
+    return f"blake2b:{digest.hexdigest()}:N={n},T={t}"
+
+
+def fingerprint_size(fingerprint: str) -> tuple[int, int] | None:
+    """(trials N, steps T) of a :func:`dataset_fingerprint`, or None if it is not one."""
+    match = re.fullmatch(r"blake2b:[0-9a-f]+:N=(\d+),T=(\d+)", fingerprint)
+    return (int(match.group(1)), int(match.group(2))) if match else None
+
+
+def split_trials(
+    dataset: TensorDictBase,
+    val_fraction: float,
+    test_fraction: float,
+    seed: int,
+    by_participant: bool,
+    anthropometry_groups: int = 0,
+) -> dict[str, torch.Tensor]:
+    """Deterministic train/val/test split of the valid trials (sorted dataset indices).
+
+    The units a split draws are trials by default. With ``by_participant`` they are the
+    ``participant`` ids, so that every participant's trials land in one split only. With
+    ``anthropometry_groups = k > 0`` they are k body types: the trials' anthropometry vectors
+    clustered by k-means, so that held-out arms differ from every training arm (our collection
+    draws a new arm per trial, which makes a plain participant split equal to the trial split).
+    """
+    valid = dataset[VALID].nonzero().squeeze(1)
+    generator = torch.Generator().manual_seed(seed)
+    if by_participant:
+        if PARTICIPANT not in dataset.keys():
+            raise UserError(f"split.by_participant needs a {PARTICIPANT!r} entry in the dataset")
+        owner = dataset[PARTICIPANT][valid].reshape(-1)
+        what = "participants"
+    elif anthropometry_groups:
+        if ANTHROPOMETRY not in dataset.keys():
+            raise UserError(
+                f"split.anthropometry_groups needs an {ANTHROPOMETRY!r} entry in the dataset"
+            )
+        owner = body_types(dataset[ANTHROPOMETRY][valid], anthropometry_groups, seed)
+        what = "anthropometry groups"
+    else:
+        owner = torch.arange(len(valid))
+        what = "valid trials"
+    units = owner.unique()
+    order = units[torch.randperm(len(units), generator=generator)]
+    n_test = _split_size(test_fraction, len(units))
+    n_val = _split_size(val_fraction, len(units))
+    if n_test + n_val >= len(units):
+        raise UserError(f"{len(units)} {what} are too few for a train/val/test split")
+    groups = {"test": order[:n_test], "val": order[n_test : n_test + n_val]}
+    groups["train"] = order[n_test + n_val :]
+    return {name: valid[torch.isin(owner, g)].sort().values for name, g in groups.items()}
+
+
+def body_types(
+    anthropometry: torch.Tensor, k: int, seed: int, iterations: int = 50
+) -> torch.Tensor:
+    """k-means cluster (N,) of each trial's anthropometry (N, D), features standardised.
+
+    Deterministic for a seed (k-means++ initialisation from a seeded generator).
+
+    Example:
+        >>> arms = torch.cat([torch.zeros(5, 2), torch.ones(5, 2)]) + 0.01 * torch.randn(10, 2)
+        >>> labels = body_types(arms, 2, seed=0)
+        >>> len(labels[:5].unique()), len(labels[5:].unique()), bool(labels[0] != labels[5])
+        (1, 1, True)
+    """
+    x = anthropometry.to(torch.float64)
+    if x.ndim != 2 or len(x) < k:
+        raise UserError(f"need (N >= {k}, D) anthropometry vectors, got {tuple(x.shape)}")
+    x = (x - x.mean(0)) / x.std(0).clamp_min(1e-12)
+    generator = torch.Generator().manual_seed(seed)
+    centres = x[torch.randint(len(x), (1,), generator=generator)]
+    while len(centres) < k:
+        d2 = torch.cdist(x, centres).amin(1).square()
+        pick = torch.multinomial(d2 / d2.sum(), 1, generator=generator)
+        centres = torch.cat([centres, x[pick]])
+    for _ in range(iterations):
+        labels = torch.cdist(x, centres).argmin(1)
+        for j in range(k):
+            if (labels == j).any():
+                centres[j] = x[labels == j].mean(0)
+    return torch.cdist(x, centres).argmin(1)
+
+
+def _split_size(fraction: float, n: int) -> int:
+    return 0 if fraction == 0 else max(1, round(fraction * n))
+
+
+def decision_steps(dataset: TensorDictBase, horizon: int = STEPS_PER_DECISION) -> TensorDict:
+    """Decision-step sequences ``(N, J)`` with J = T / horizon - 1 (see module doc).
+
+    Entries: ``MEASUREMENT`` x_{20j}, ``ACTION`` a_{20j}, ``TARGET_MEASUREMENTS``
+    x_{20j+1..20j+20} and ``IS_INIT``. Raises if a valid trial's action changes inside a block.
+    """
+    measurement, action = dataset[MEASUREMENT], dataset[ACTION]
+    n, t = measurement.shape[:2]
+    j = t // horizon - 1
+    if t % horizon or j < 1:
+        raise UserError(f"trial length T={t} must be a multiple of {horizon} and >= {2 * horizon}")
+    blocks = action.reshape(n, t // horizon, horizon, ACTION_DIM)
+    held = (blocks == blocks[:, :, :1]).flatten(1).all(1) | ~dataset[VALID]
+    if not held.all():
+        bad = (~held).nonzero()[0].item()
+        raise UserError(
+            f"trial {bad}: action is not held constant over {horizon}-step blocks "
+            f"(expected action[t] constant for t in [{horizon}j, {horizon}j+{horizon}))"
+        )
+    is_init = torch.zeros(n, j, 1, dtype=torch.bool)
+    is_init[:, 0] = True
+    return TensorDict(
+        {
+            MEASUREMENT: measurement[:, : j * horizon : horizon],
+            ACTION: action[:, : j * horizon : horizon],
+            TARGET_MEASUREMENTS: measurement[:, 1 : 1 + j * horizon].reshape(
+                n, j, horizon, MEAS_DIM
+            ),
+            IS_INIT: is_init,
+        },
+        batch_size=[n, j],
+    )

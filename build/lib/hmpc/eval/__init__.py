@@ -1,0 +1,1 @@
+"""Evaluation: the rollout path, held-out metrics, decision regret and the demo."""

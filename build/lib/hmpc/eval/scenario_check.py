@@ -1,0 +1,132 @@
+"""Do the scenarios behave as in the paper? Straight +X pulls over fixed participants.
+
+The paper's straight line (0.1 m/s along the forearm) is caught in both evaluation scenarios:
+
+- ``catch``: the bottom seam catches on the fist, and the 10 N stop fires before the gripper
+  passes the fist's X + 5 cm;
+- ``full_arm``: the opening passes the fist and the forearm and is caught at the elbow: the 10 N
+  stop fires within 15 cm of the elbow's X, with the forearm and upper arm carrying most of the
+  load.
+
+One batched env runs every participant at once. Also reported per participant: the gripper
+travel while |F| rises from 1 N to 10 N, and the edge strain (p99, max) at the stop.
+
+    hmpc check-scenarios [recipes/participants.yaml] [--list evaluation] [--out FILE]
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from hmpc import keys
+from hmpc.config import UserError, load_recipe
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.anthropometry import Anthropometry
+
+SPEED = 0.1  # m/s, the paper's straight line
+CATCH_MARGIN = 0.05  # m past the fist's X by which the catch must have stopped the gripper
+ELBOW_WINDOW = 0.15  # m around the elbow's X where the full-arm stop must fire
+
+
+def load_participants(path: str | Path, which: str) -> list[Anthropometry]:
+    """One list (``evaluation`` or ``validation``) of a participants recipe as arms."""
+    recipe = load_recipe(path)
+    if which not in recipe:
+        raise UserError(f"{path}: no participant list {which!r}; it has {sorted(recipe)}")
+    try:
+        return [Anthropometry(**p) for p in recipe[which]]
+    except (TypeError, ValueError) as err:
+        raise UserError(f"{path}: {which}: {err}") from None
+
+
+def straight_pulls(
+    scenario: str, participants: list[Anthropometry], max_steps: int = 900
+) -> list[dict[str, Any]]:
+    """Pulls along +X from ``scenario``'s start for every participant; one row each."""
+    cfg = DressingConfig(scenario=scenario, velocity_noise=0.0)
+    env = DressingEnv(cfg, batch_size=len(participants))
+    env.set_participants(participants)
+    td = env.reset()
+    B = len(participants)
+    action = torch.zeros(B, keys.ACTION_DIM)
+    action[:, 0] = SPEED
+    start_x = td[keys.MEASUREMENT][:, 0].clone()
+    done = torch.zeros(B, dtype=torch.bool)
+    travel_1n = torch.full((B,), float("nan"))
+    final: dict[str, torch.Tensor] = {}
+    strain = torch.zeros(B, 2)
+    for _ in range(max_steps):
+        td[keys.ACTION] = action
+        nxt = env.step(td)["next"]
+        meas = nxt[keys.MEASUREMENT]
+        force = torch.linalg.vector_norm(meas[:, keys.FORCE], dim=-1)
+        travel = meas[:, 0] - start_x
+        live = ~done
+        travel_1n = torch.where(live & travel_1n.isnan() & (force > 1.0), travel, travel_1n)
+        s = env.edge_strain()
+        strain = torch.where(
+            live[:, None], torch.stack([s.quantile(0.99, 1), s.amax(1)], 1), strain
+        )
+        for key in ("x", "force", "travel", "fist", "arm", "stop", "sim_error"):
+            value = {
+                "x": meas[:, 0],
+                "force": force,
+                "travel": travel,
+                "fist": nxt[keys.PART_FORCE][:, 0],
+                "arm": nxt[keys.PART_FORCE][:, 1:].sum(-1),
+                "stop": nxt[keys.SAFETY_STOP][:, 0],
+                "sim_error": nxt[keys.SIM_ERROR][:, 0],
+            }[key]
+            final[key] = torch.where(live, value, final.get(key, value))
+        done = done | nxt["done"][:, 0]
+        if done.all():
+            break
+        td = nxt
+    rows = []
+    for b, arm in enumerate(participants):
+        fist_x, elbow_x = float(arm.fist_center[0]), float(arm.joints()["elbow"][0])
+        x, stop = float(final["x"][b]), bool(final["stop"][b])
+        if scenario == "catch":
+            ok = stop and x < fist_x + CATCH_MARGIN and final["fist"][b] > final["arm"][b]
+        else:
+            ok = stop and abs(x - elbow_x) < ELBOW_WINDOW and final["arm"][b] > final["fist"][b]
+        rows.append(
+            {
+                "participant": b,
+                "stopped_at_10N": stop,
+                "sim_error": bool(final["sim_error"][b]),
+                "gripper_x_at_stop": round(x, 4),
+                "past_fist_x": round(x - fist_x, 4),
+                "from_elbow_x": round(x - elbow_x, 4),
+                "rise_1_to_10N_cm": round(100 * float(final["travel"][b] - travel_1n[b]), 2),
+                "strain_p99_at_stop": round(float(strain[b, 0]), 4),
+                "strain_max_at_stop": round(float(strain[b, 1]), 4),
+                "fist_force": round(float(final["fist"][b]), 3),
+                "arm_force": round(float(final["arm"][b]), 3),
+                "as_in_the_paper": bool(ok),
+            }
+        )
+    return rows
+
+
+def check_scenarios(path: str | Path, which: str = "evaluation") -> dict[str, Any]:
+    """Both scenarios over one participant list: the rows and the share that behaves."""
+    participants = load_participants(path, which)
+    report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED}
+    for scenario in ("catch", "full_arm"):
+        rows = straight_pulls(scenario, participants)
+        share = sum(r["as_in_the_paper"] for r in rows) / len(rows)
+        report[scenario] = {"as_in_the_paper": share, "rows": rows}
+    report["criteria"] = {
+        "catch": f"10 N stop before the gripper passes the fist's X + {CATCH_MARGIN} m, "
+        "fist carrying more than forearm + upper arm",
+        "full_arm": f"10 N stop within {ELBOW_WINDOW} m of the elbow's X, forearm + upper arm "
+        "carrying more than the fist",
+    }
+    return report
+
+
+__all__ = ["check_scenarios", "load_participants", "straight_pulls"]

@@ -1,0 +1,157 @@
+"""The oracle planner: the fixed candidate set scored on the true simulator.
+
+It has the learned planner's job (pick one of the 28 candidates by J) but replaces F o G by the
+simulator itself: each env's exact state is cloned once per candidate into a shadow
+`DressingEnv`, every candidate is rolled out for the horizon without velocity noise, and J is
+computed from the true force map at ``t + H``; candidates whose rollout ends the trial (10 N
+stop, gripper-arm collision, divergence, reach) rank last. It is the upper bound for the
+learned model and the check of whether the cost and the candidate set can dress the arm at all.
+:class:`OraclePolicy` runs it with Algorithm 1's timing behind the same safety monitor.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+
+from hmpc import keys
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.anthropometry import Anthropometry
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.policy import DecisionPolicy, mpc_recipe
+from hmpc.mpc.safety import SafetyMonitor
+
+# Rollout outcomes that end a trial as a failure; a candidate that hits one is chosen only when
+# every candidate does (the minimum-J candidate otherwise).
+FAILURES = (keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
+
+
+@dataclasses.dataclass
+class OraclePlan:
+    action: torch.Tensor  # (B, 4)
+    index: torch.Tensor  # (B,) chosen candidate
+    costs: torch.Tensor  # (B, K) J of every candidate
+    failed: torch.Tensor  # (B, K) its rollout hit a failure flag (FAILURES)
+
+
+class OraclePlanner:
+    """Scores K candidates for B envs with one shadow env of batch B * K.
+
+    Example:
+        >>> import yaml
+        >>> recipe = yaml.safe_load(open("recipes/mpc.yaml"))
+        >>> env = DressingEnv(DressingConfig(scenario="full_arm"), batch_size=1)
+        >>> _ = env.reset()
+        >>> oracle = OraclePlanner(env.config, 1, CandidateSet.from_config(recipe["candidates"]),
+        ...                        HapticCost.from_config(recipe["cost"]), horizon_steps=5)
+        >>> oracle.plan(env).action.shape
+        torch.Size([1, 4])
+    """
+
+    def __init__(
+        self,
+        config: DressingConfig,
+        batch_size: int,
+        candidates: CandidateSet,
+        cost: HapticCost,
+        horizon_steps: int = keys.STEPS_PER_DECISION,
+    ):
+        if horizon_steps < 1:
+            raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
+        self.candidates, self.cost, self.horizon = candidates.actions, cost, horizon_steps
+        self.k = len(self.candidates)
+        self.batch_size = batch_size
+        quiet = dataclasses.replace(config, velocity_noise=0.0)
+        self.shadow = DressingEnv(quiet, batch_size=batch_size * self.k)
+
+    def plan(self, env: DressingEnv) -> OraclePlan:
+        """The minimum-J candidate for every env of ``env``, from its current state."""
+        return self.plan_from_state(env.get_state(), list(env.participants))
+
+    def plan_from_state(
+        self, state: TensorDictBase, participants: list[Anthropometry]
+    ) -> OraclePlan:
+        """The same from a ``DressingEnv.get_state`` of batch ``(B,)`` and its participants."""
+        B, K = state.batch_size[0], self.k
+        if B != self.batch_size or len(participants) != B:
+            raise ValueError(
+                f"the oracle plans for {self.batch_size} envs, got a state of batch {B} "
+                f"and {len(participants)} participants"
+            )
+        clones = state.apply(lambda t: t.repeat_interleave(K, dim=0), batch_size=[B * K])
+        self.shadow.set_state(clones, [p for p in participants for _ in range(K)])
+        device = self.shadow.device
+        candidates = self.candidates.to(device)
+        actions = candidates.repeat(B, 1)  # (B*K, 4), candidate-minor
+        td = TensorDict({keys.ACTION: actions}, batch_size=[B * K], device=device)
+        failed = torch.zeros(B * K, dtype=torch.bool, device=device)
+        for _ in range(self.horizon):
+            td = self.shadow.step(td)["next"]
+            td[keys.ACTION] = actions
+            for flag in FAILURES:
+                failed |= td[flag][:, 0]
+        force_map = td[keys.FORCE_MAP].reshape(B, K, keys.N_TAXELS)
+        yaw = state["observation", keys.MEASUREMENT][:, keys.YAW]  # (B, 1): psi_t, as measured
+        costs = self.cost(force_map, actions.reshape(B, K, keys.ACTION_DIM), self.horizon, yaw)
+        # The simulator knows which candidates end the trial: they rank after all others.
+        failed = failed.reshape(B, K)
+        index = torch.where(failed & ~failed.all(-1, keepdim=True), torch.inf, costs).argmin(-1)
+        return OraclePlan(candidates[index], index, costs, failed)
+
+
+class OraclePolicy(DecisionPolicy):
+    """Algorithm 1's timing with the oracle, as a policy: at every decision, plan from the true
+    state of the envs it drives (``rows`` of ``env``, the simulator it holds a handle on) and
+    hold the action; the safety monitor has the last word, as for the learned policy.
+
+    Example:
+        >>> from hmpc.eval.rollout import make_env
+        >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=1)
+        >>> oracle = OraclePolicy.from_recipe("recipes/mpc.yaml", env.base_env, horizon_steps=1)
+        >>> env = env.append_transform(oracle.make_tensordict_primer())
+        >>> env.rollout(2, oracle)[keys.ACTION].shape
+        torch.Size([1, 2, 4])
+    """
+
+    def __init__(
+        self,
+        planner: OraclePlanner,
+        safety: SafetyMonitor,
+        env: DressingEnv,
+        rows: slice | None = None,
+        replan_every: int = keys.STEPS_PER_DECISION,
+    ) -> None:
+        super().__init__(safety, replan_every, planner=planner, sim=env, rows=rows or slice(None))
+
+    @classmethod
+    def from_recipe(
+        cls,
+        recipe: Mapping | str | Path,
+        env: DressingEnv,
+        rows: slice | None = None,
+        horizon_steps: int | None = None,
+    ) -> OraclePolicy:
+        """Cost, candidates, horizon (unless given), timing and safety from ``recipes/mpc.yaml``;
+        the oracle plans for ``rows`` (default: all) of ``env``."""
+        recipe = mpc_recipe(recipe)
+        planner = OraclePlanner(
+            env.config,
+            len(range(env.batch_size[0])[rows or slice(None)]),
+            CandidateSet.from_config(recipe["candidates"]),
+            HapticCost.from_config(recipe["cost"]),
+            horizon_steps or recipe["horizon_steps"],
+        )
+        safety = SafetyMonitor.from_config(recipe["safety"])
+        return cls(planner, safety, env, rows, recipe["replan_every"])
+
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        state = self.sim.get_state()[self.rows]
+        return self.planner.plan_from_state(state, list(self.sim.participants[self.rows])).action
