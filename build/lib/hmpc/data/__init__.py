@@ -1,1 +1,0 @@
-"""Data: self-supervised collection and the trial datasets on disk (loading, checks, splits)."""

@@ -1,1 +1,0 @@
-"""Evaluation: the rollout path, held-out metrics, decision regret and the demo."""
