@@ -116,9 +116,8 @@ def test_every_env_wears_its_own_material():
     assert weight[1] / weight[0] == pytest.approx(1.3, rel=1e-5)
     v = torch.zeros_like(x)
     grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(3, 3)
-    far = Colliders(torch.full((3, 1, 3), 9.0), torch.full((3, 1, 3), 9.0), torch.ones(3, 1))
     for _ in range(20):
-        out = solver.step(x, v, grasp, grasp, origin, origin, far, DT)
+        out = solver.step(x, v, grasp, grasp, origin, origin, far(3), DT)
     # Hanging still: the gripper holds each garment's own weight.
     assert out.gripper_force[:, 2] == pytest.approx(-weight, rel=0.03)
     e = solver.mesh.stretch_edges
@@ -131,12 +130,14 @@ def test_every_env_wears_its_own_material():
     alone, x1 = hanging([base], cfg)
     v1 = torch.zeros_like(x1)
     for _ in range(20):
-        alone.step(x1, v1, grasp[:, :1], grasp[:, :1], origin[:1], origin[:1], far_one(), DT)
+        alone.step(x1, v1, grasp[:, :1], grasp[:, :1], origin[:1], origin[:1], far(1), DT)
     assert torch.allclose(x1[:, 0], x[:, 0], atol=1e-5)
 
 
-def far_one() -> Colliders:
-    return Colliders(torch.full((1, 1, 3), 9.0), torch.full((1, 1, 3), 9.0), torch.ones(1, 1))
+def far(batch: int) -> Colliders:
+    """One sphere far from every garment: no contact."""
+    end = torch.full((batch, 1, 3), 9.0)
+    return Colliders(end, end.clone(), torch.ones(batch, 1))
 
 
 def test_a_batch_holds_one_topology():

@@ -70,17 +70,17 @@ def straight_pulls(
         strain = torch.where(
             live[:, None], torch.stack([s.quantile(0.99, 1), s.amax(1)], 1), strain
         )
-        for key in ("x", "force", "travel", "fist", "arm", "stop", "sim_error"):
-            value = {
-                "x": meas[:, 0],
-                "force": force,
-                "travel": travel,
-                "fist": nxt[keys.PART_FORCE][:, 0],
-                "arm": nxt[keys.PART_FORCE][:, 1:].sum(-1),
-                "stop": nxt[keys.SAFETY_STOP][:, 0],
-                "sim_error": nxt[keys.SIM_ERROR][:, 0],
-            }[key]
-            final[key] = torch.where(live, value, final.get(key, value))
+        now = {
+            "x": meas[:, 0],
+            "force": force,
+            "travel": travel,
+            "fist": nxt[keys.PART_FORCE][:, 0],
+            "arm": nxt[keys.PART_FORCE][:, 1:].sum(-1),
+            "stop": nxt[keys.SAFETY_STOP][:, 0],
+            "sim_error": nxt[keys.SIM_ERROR][:, 0],
+        }
+        # Each env keeps its readings from the step it finished on.
+        final = {k: torch.where(live, value, final.get(k, value)) for k, value in now.items()}
         done = done | nxt["done"][:, 0]
         if done.all():
             break
