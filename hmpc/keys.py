@@ -35,6 +35,8 @@ ARM_IN_SLEEVE = "arm_in_sleeve"  # (1,) bool: the arm passes through the opening
 SIM_ERROR = "sim_error"  # (1,) bool: the cloth diverged; the trial is not data
 SAFETY_STOP = "safety_stop"  # (1,) bool: |F| at the gripper exceeded the limit
 SUCCESS = "success"  # (1,) bool: the scenario's success test holds
+ARM_CLEARANCE = "arm_clearance"  # (1,) m from the gripper's origin to the arm's surface
+ARM_NORMAL = "arm_normal"  # (3,) unit vector from the arm's nearest point to the gripper
 
 # --- learned-model state (hmpc.modules): recurrent states carried in the tensordict ---------
 # Each is (num_layers, hidden) per batch element. torchrl's LSTMModule reads them at the root

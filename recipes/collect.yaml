@@ -13,6 +13,11 @@ perturbation: 0.02        # m/s std added to a candidate draw (0.1x of it on yaw
 uniform_low: [0.0, -0.12, -0.12, -0.02]   # the other draws: uniform in this box
 uniform_high: [0.18, 0.12, 0.12, 0.02]
 candidates: {from: recipes/mpc.yaml}   # the planner's 28, defined once in the MPC recipe
+guard:                    # hmpc.data.guard.ExplorationGuard (null: unguarded random actions)
+  max_force: 12.0         # N: above it the gripper follows the garment's pull (limit: 20 N)
+  min_clearance: 0.045    # m from the arm's surface (the gripper collides at 0.02 m)
+  retreat_speed: 0.1      # m/s, away from the snag or the arm
+  margin: 0.05            # m inside the env's workspace box: no outward motion
 env:                      # hmpc.envs.DressingConfig fields
   force_limit: 20.0       # N: collection keeps forces past the controller's 10 N stop
   pose_jitter: 0.01

@@ -57,6 +57,7 @@ def test_collect_resume_reproduces_the_uninterrupted_dataset(cfg):
 
 
 def test_actions_are_held_for_a_decision_and_stay_forward(cfg):
+    cfg["guard"] = None  # the guard's retreats are tested in test_guard.py
     data = load_dataset_after(cfg)
     a = data[keys.ACTION]
     blocks = a.reshape(3, 2, keys.STEPS_PER_DECISION, keys.ACTION_DIM)

@@ -211,6 +211,8 @@ class DressingEnv(EnvBase):
                 keys.PART_FORCE: vec(3),
                 keys.PROGRESS: vec(1),
                 keys.SEAM_POSITION: vec(3),
+                keys.ARM_CLEARANCE: vec(1),
+                keys.ARM_NORMAL: vec(3),
                 keys.ARM_IN_SLEEVE: flag(),
                 keys.SIM_ERROR: flag(),
                 keys.SAFETY_STOP: flag(),
@@ -374,6 +376,8 @@ class DressingEnv(EnvBase):
         meas[:, keys.POS] = self._pos
         fresh[keys.UNTARED_WRENCH] = self._tare.clone()
         fresh[keys.SEAM_POSITION] = self._x[self._rim].mean(0)
+        clearance, normal = self._colliders.signed_distance(self._pos[None])
+        fresh[keys.ARM_CLEARANCE], fresh[keys.ARM_NORMAL] = clearance.T, normal[0]
         self._obs = torch.where(m[:, None], fresh, self._obs)
         return self._obs.clone()
 
@@ -428,7 +432,7 @@ class DressingEnv(EnvBase):
         low = torch.tensor(cfg.workspace_low, device=self.device)
         high = torch.tensor(cfg.workspace_high, device=self.device)
         out_of_reach = ((self._pos < low) | (self._pos > high)).any(-1)
-        grip_sdf, _ = self._colliders.signed_distance(self._pos[None])
+        grip_sdf, grip_normal = self._colliders.signed_distance(self._pos[None])
         collision = grip_sdf[0] < GRIPPER_CLEARANCE
         complete = inside & (progress >= self._shoulder_arc - self._shoulder_r)
         reached = self._pos[:, 0] >= self._elbow_x
@@ -457,6 +461,8 @@ class DressingEnv(EnvBase):
                 ),
                 keys.PROGRESS: col(progress),
                 keys.SEAM_POSITION: torch.nan_to_num(rim.mean(1)),
+                keys.ARM_CLEARANCE: grip_sdf.T,
+                keys.ARM_NORMAL: grip_normal[0],
                 keys.ARM_IN_SLEEVE: col(inside),
                 keys.SIM_ERROR: col(sim_error),
                 keys.SAFETY_STOP: col(safety),

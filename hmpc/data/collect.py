@@ -12,7 +12,9 @@ the chunks in flight; rerunning the same command skips finished chunks and, beca
 ``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. A trial
 that diverged (``sim_error``), drove the gripper into the arm, left the workspace or hit the
 collection force limit is marked invalid and counted by reason; it is never part of the clean
-data.
+data. The recipe's ``guard`` (:class:`hmpc.data.guard.ExplorationGuard`; ``null``: none) keeps
+the random actions from wasting trials that way: it backs off a snag above its force and steers
+the gripper away from the arm and the workspace's faces.
 
 Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
 ``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
@@ -35,11 +37,13 @@ from typing import Any
 
 import torch
 from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictSequential
 from torchrl.envs import Transform
 from tqdm.auto import tqdm
 
 from hmpc import keys
 from hmpc.config import UserError, load_recipe
+from hmpc.data.guard import GUARDED, ExplorationGuard
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, make_env, run_episodes
@@ -59,6 +63,7 @@ COLLECT_KEYS = {
     "uniform_low",
     "uniform_high",
     "candidates",
+    "guard",
     "env",
     "progress",
 }
@@ -137,8 +142,11 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     policy = RandomDecisionPolicy(candidates, cfg, generator)
     env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
     env.append_transform(FixedLengthTrials())
+    driver = policy
+    if cfg.get("guard") is not None:
+        driver = TensorDictSequential(policy, _guard(cfg["guard"], env_cfg))
     t0 = time.perf_counter()
-    rollout = run_episodes(env, policy, cfg["steps"], until_done=False).cpu()
+    rollout = run_episodes(env, driver, cfg["steps"], until_done=False).cpu()
     wall = time.perf_counter() - t0
     # What ended each trial first (index into EXCLUSION_REASONS; -1: nothing): the env keeps
     # stepping a finished trial, and only the first reason counts.
@@ -165,6 +173,7 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         "steps": cfg["steps"],
         "wall_s": wall,
         "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
+        "guarded_step_share": float(rollout[GUARDED].float().mean()) if GUARDED in rollout else 0.0,
         "env": dataclasses.asdict(env_cfg),
         "participants": [dataclasses.asdict(p) for p in participants],
         **provenance(),
@@ -172,6 +181,16 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     (tmp / "collection.json").write_text(json.dumps(meta, indent=1))
     os.replace(tmp, final)
     return meta
+
+
+def _guard(fields: dict[str, Any], env_cfg) -> ExplorationGuard:
+    """The recipe's ``guard`` section, within the env's workspace box."""
+    try:
+        return ExplorationGuard(
+            **fields, workspace_low=env_cfg.workspace_low, workspace_high=env_cfg.workspace_high
+        )
+    except (TypeError, ValueError) as err:
+        raise UserError(f"collect.guard: {err}") from None
 
 
 def _first_step(flag: torch.Tensor) -> torch.Tensor:
@@ -220,7 +239,9 @@ def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
             raise UserError(f"collect.{k} must be an int >= 1, got {cfg[k]!r}")
     if cfg["steps"] % keys.STEPS_PER_DECISION:
         raise UserError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
-    env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # fail early
+    env_cfg = env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # early
+    if cfg.get("guard") is not None:
+        _guard(cfg["guard"], env_cfg)
     return cfg
 
 
