@@ -79,6 +79,8 @@ def _run(argv: list[str] | None) -> int:
     cs.add_argument("participants", nargs="?", default="recipes/participants.yaml")
     cs.add_argument("--list", default="evaluation", help="which participant list of the file")
     cs.add_argument("--out", default="outputs/scenario_check.json")
+    cs.add_argument("--oracle", action="store_true", help="also run the oracle at --horizons")
+    cs.add_argument("--horizons", type=int, nargs="+", default=[1, 20], help="env steps")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -120,11 +122,15 @@ def _run(argv: list[str] | None) -> int:
     elif args.command == "check-scenarios":
         from hmpc.eval.scenario_check import check_scenarios
 
-        report = check_scenarios(args.participants, args.list)
+        report = check_scenarios(
+            args.participants, args.list, args.horizons if args.oracle else None
+        )
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=1))
         for scenario in ("catch", "full_arm"):
             print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
+            for horizon, row in report[scenario].get("oracle", {}).items():
+                print(f"  oracle {horizon}: {row['success']:.0%} success")
         print(f"rows: {args.out}")
     elif args.command == "demo":
         from hmpc.eval.demo import run_demo

@@ -41,3 +41,14 @@ def test_set_participants_needs_one_per_env():
     env = DressingEnv(batch_size=2)
     with pytest.raises(ValueError, match="one participant per env"):
         env.set_participants(load_participants(LISTS, "evaluation")[:1])
+
+
+def test_the_oracle_check_reports_each_horizon_and_participant():
+    from hmpc.eval.scenario_check import oracle_trials
+
+    arms = load_participants(LISTS, "validation")[:2]
+    report = oracle_trials("catch", arms, [1, 5], max_steps=3, progress=False)
+    assert list(report) == ["0.01 s", "0.05 s"]
+    for row in report.values():
+        assert [p["participant"] for p in row["per_participant"]] == [0, 1]
+        assert row["success"] == 0.0  # 3 steps reach no elbow

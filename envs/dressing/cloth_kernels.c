@@ -61,6 +61,38 @@ static void project_pinned(int B, float *a0, float *q0, const float *wa, const f
     }
 }
 
+/* For nb envs from b0 of vertex row x0 (x1, x2 the next components): the signed distance to
+ * the nearest of C capsules (7, C, B) in best, and the vector from its axis in dbest. */
+static inline void nearest_capsule(int B, int C, int b0, int nb, const float *capsules,
+                                   const float *x0, const float *x1, const float *x2,
+                                   float *best, float (*dbest)[CHUNK]) {
+    for (int b = 0; b < nb; ++b) best[b] = INFINITY;
+    for (int c = 0; c < C; ++c) {
+        const float *ca0 = capsules + (0 * C + c) * (long)B + b0;
+        const float *ca1 = capsules + (1 * C + c) * (long)B + b0;
+        const float *ca2 = capsules + (2 * C + c) * (long)B + b0;
+        const float *cb0 = capsules + (3 * C + c) * (long)B + b0;
+        const float *cb1 = capsules + (4 * C + c) * (long)B + b0;
+        const float *cb2 = capsules + (5 * C + c) * (long)B + b0;
+        const float *rad = capsules + (6 * C + c) * (long)B + b0;
+        for (int b = 0; b < nb; ++b) {
+            const float ab0 = cb0[b] - ca0[b], ab1 = cb1[b] - ca1[b], ab2 = cb2[b] - ca2[b];
+            const float ax0 = x0[b] - ca0[b], ax1 = x1[b] - ca1[b], ax2 = x2[b] - ca2[b];
+            float den = ab0 * ab0 + ab1 * ab1 + ab2 * ab2;
+            den = den > 1e-12f ? den : 1e-12f;
+            float t = (ax0 * ab0 + ax1 * ab1 + ax2 * ab2) / den;
+            t = t < 0.0f ? 0.0f : (t > 1.0f ? 1.0f : t);
+            const float d0 = ax0 - t * ab0, d1 = ax1 - t * ab1, d2 = ax2 - t * ab2;
+            const float sdf = sqrtf(d0 * d0 + d1 * d1 + d2 * d2) - rad[b];
+            const int closer = sdf < best[b];
+            best[b] = closer ? sdf : best[b];
+            dbest[0][b] = closer ? d0 : dbest[0][b];
+            dbest[1][b] = closer ? d1 : dbest[1][b];
+            dbest[2][b] = closer ? d2 : dbest[2][b];
+        }
+    }
+}
+
 /* One substep ending at fraction s of the step. x, v (V, 3, B) in/out; x_prev scratch;
  * grasp0, grasp1 (V, 3, B): the pinned vertices' positions at the step's start and end (0
  * elsewhere), origin0, origin1 (3, B) the gripper's; free (V): 1 free, 0 pinned; w (V, B)
@@ -72,8 +104,8 @@ static void substep(int V, int B, int m, const int *table,
                     const float *grasp0, const float *grasp1, const float *origin0,
                     const float *origin1, float s, float h, float gravity_h,
                     const float *decay, const float *friction, float thickness, int C,
-                    const float *capsules, float *x, float *v, float *x_prev, float *origin,
-                    float *contact, float *react) {
+                    const float *capsules, const unsigned char *near, float *x, float *v,
+                    float *x_prev, float *origin, float *contact, float *react) {
     const long VB = (long)V * 3 * B;
     for (long i = 0; i < VB; ++i) x_prev[i] = x[i];
     for (int i = 0; i < 3 * B; ++i) origin[i] = origin0[i] + s * (origin1[i] - origin0[i]);
@@ -114,38 +146,12 @@ static void substep(int V, int B, int m, const int *table,
      * capsule's normal, cancel tangential slip since the substep's start up to mu * push. */
     float best[CHUNK], dbest[3][CHUNK];
     for (int p = 0; p < V; ++p) {
-        if (free[p] == 0.0f) continue;
+        if (free[p] == 0.0f || !near[p]) continue;
         const long o = (long)p * 3 * B;
         for (int b0 = 0; b0 < B; b0 += CHUNK) {
             const int nb = B - b0 < CHUNK ? B - b0 : CHUNK;
             float *x0 = x + o + b0, *x1 = x0 + B, *x2 = x1 + B;
-            for (int b = 0; b < nb; ++b) best[b] = INFINITY;
-            for (int c = 0; c < C; ++c) {
-                const float *ca0 = capsules + (0 * C + c) * (long)B + b0;
-                const float *ca1 = capsules + (1 * C + c) * (long)B + b0;
-                const float *ca2 = capsules + (2 * C + c) * (long)B + b0;
-                const float *cb0 = capsules + (3 * C + c) * (long)B + b0;
-                const float *cb1 = capsules + (4 * C + c) * (long)B + b0;
-                const float *cb2 = capsules + (5 * C + c) * (long)B + b0;
-                const float *rad = capsules + (6 * C + c) * (long)B + b0;
-                for (int b = 0; b < nb; ++b) {
-                    const float ab0 = cb0[b] - ca0[b], ab1 = cb1[b] - ca1[b],
-                                ab2 = cb2[b] - ca2[b];
-                    const float ax0 = x0[b] - ca0[b], ax1 = x1[b] - ca1[b],
-                                ax2 = x2[b] - ca2[b];
-                    float den = ab0 * ab0 + ab1 * ab1 + ab2 * ab2;
-                    den = den > 1e-12f ? den : 1e-12f;
-                    float t = (ax0 * ab0 + ax1 * ab1 + ax2 * ab2) / den;
-                    t = t < 0.0f ? 0.0f : (t > 1.0f ? 1.0f : t);
-                    const float d0 = ax0 - t * ab0, d1 = ax1 - t * ab1, d2 = ax2 - t * ab2;
-                    const float sdf = sqrtf(d0 * d0 + d1 * d1 + d2 * d2) - rad[b];
-                    const int closer = sdf < best[b];
-                    best[b] = closer ? sdf : best[b];
-                    dbest[0][b] = closer ? d0 : dbest[0][b];
-                    dbest[1][b] = closer ? d1 : dbest[1][b];
-                    dbest[2][b] = closer ? d2 : dbest[2][b];
-                }
-            }
+            nearest_capsule(B, C, b0, nb, capsules, x0, x1, x2, best, dbest);
             const float *p0 = x_prev + o + b0, *p1 = p0 + B, *p2 = p1 + B;
             float *c0 = contact + o + b0, *c1 = c0 + B, *c2 = c1 + B;
             const float *mu = friction + b0;
@@ -180,6 +186,24 @@ static void substep(int V, int B, int m, const int *table,
     for (long i = 0; i < VB; ++i) v[i] = (x[i] - x_prev[i]) * inv_h;
 }
 
+/* Broad phase, once per step: near[p] = 1 where vertex p is, in some env, within the contact
+ * thickness plus the distance it can travel in this step (reach) of the arm; the substeps test
+ * only those vertices against the capsules. */
+static void broad_phase(int V, int B, int C, const float *capsules, const float *x,
+                        float limit, unsigned char *near) {
+    float best[CHUNK], dbest[3][CHUNK];
+    for (int p = 0; p < V; ++p) {
+        const float *x0 = x + (long)p * 3 * B;
+        near[p] = 0;
+        for (int b0 = 0; b0 < B && !near[p]; b0 += CHUNK) {
+            const int nb = B - b0 < CHUNK ? B - b0 : CHUNK;
+            nearest_capsule(B, C, b0, nb, capsules, x0 + b0, x0 + B + b0, x0 + 2 * B + b0,
+                            best, dbest);
+            for (int b = 0; b < nb; ++b) near[p] |= best[b] < limit;
+        }
+    }
+}
+
 /* A whole step: `substeps` substeps of length h (scratch: (V, 3, B) and (3, B) floats). */
 void xpbd_step(int V, int B, int m, const int *table,
                const float *inv_denom, const float *rest, const float *w, const float *free,
@@ -187,8 +211,16 @@ void xpbd_step(int V, int B, int m, const int *table,
                const float *origin1, int substeps, float h, float gravity_h, const float *decay,
                const float *friction, float thickness, int C, const float *capsules, float *x,
                float *v, float *x_prev, float *origin, float *contact, float *react) {
+    /* How far a free vertex can travel in this step: three times the fastest speed now, plus
+     * 2 cm (pinned vertices never collide). One 10 ms step changes the cloth's speed by far
+     * less than that: what the torch reference, which tests every vertex, checks. */
+    float vmax = 0.0f;
+    for (long i = 0; i < (long)V * 3 * B; ++i) vmax = fmaxf(vmax, fabsf(v[i]));
+    const float reach = 3.0f * sqrtf(3.0f) * vmax * h * substeps + 0.02f;
+    unsigned char near[V];
+    broad_phase(V, B, C, capsules, x, thickness + reach, near);
     for (int k = 1; k <= substeps; ++k)
         substep(V, B, m, table, inv_denom, rest, w, free, grasp0, grasp1, origin0,
                 origin1, (float)k / (float)substeps, h, gravity_h, decay, friction, thickness,
-                C, capsules, x, v, x_prev, origin, contact, react);
+                C, capsules, near, x, v, x_prev, origin, contact, react);
 }

@@ -11,7 +11,13 @@ The paper's straight line (0.1 m/s along the forearm) is caught in both evaluati
 One batched env runs every participant at once. Also reported per participant: the gripper
 travel while |F| rises from 1 N to 10 N, and the edge strain (p99, max) at the stop.
 
+With ``--oracle``, the oracle (the paper's cost and candidates scored on the true simulator,
+:mod:`hmpc.mpc.oracle`) runs each scenario for every participant at each horizon: a catch that
+the straight line cannot avoid should be avoidable with 0.2 s of foresight (paper: 97.5 %) and
+hardly with 0.01 s (6.25 %).
+
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation] [--out FILE]
+                         [--oracle] [--horizons 1 20]
 """
 
 from __future__ import annotations
@@ -25,6 +31,8 @@ from hmpc import keys
 from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
+from hmpc.eval.rollout import RowGroups, episode_summary, make_env, run_episodes
+from hmpc.mpc.oracle import OraclePolicy
 
 SPEED = 0.1  # m/s, the paper's straight line
 CATCH_MARGIN = 0.05  # m past the fist's X by which the catch must have stopped the gripper
@@ -112,14 +120,61 @@ def straight_pulls(
     return rows
 
 
-def check_scenarios(path: str | Path, which: str = "evaluation") -> dict[str, Any]:
-    """Both scenarios over one participant list: the rows and the share that behaves."""
+def oracle_trials(
+    scenario: str,
+    participants: list[Anthropometry],
+    horizons: list[int],
+    mpc: str | Path = "recipes/mpc.yaml",
+    max_steps: int = 1500,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """The oracle at each horizon (env steps) on every participant, all in one batched env;
+    per horizon the success share and each participant's outcome and peak |F|."""
+    n = len(participants)
+    env = make_env(DressingConfig(scenario=scenario), batch_size=n * len(horizons), seed=0)
+    base = env.base_env
+    base.set_participants(participants * len(horizons))
+    policies = [
+        OraclePolicy.from_recipe(mpc, base, slice(i * n, (i + 1) * n), horizon_steps=h)
+        for i, h in enumerate(horizons)
+    ]
+    policy = RowGroups(policies, rows=n)
+    env.append_transform(policy.make_tensordict_primer())
+    label = f"oracle {scenario}" if progress else None
+    rollout = run_episodes(env, policy, max_steps, progress=label)
+    final = episode_summary(rollout, (keys.SUCCESS, keys.SAFETY_STOP))
+    force = torch.linalg.vector_norm(rollout["next", keys.MEASUREMENT][..., keys.FORCE], dim=-1)
+    peak = torch.where(final["live"], force, 0.0).amax(-1)
+    out: dict[str, Any] = {}
+    for i, h in enumerate(horizons):
+        rows = slice(i * n, (i + 1) * n)
+        success = final[keys.SUCCESS][rows].reshape(-1)
+        out[f"{h * keys.CONTROL_DT:.2f} s"] = {
+            "success": float(success.float().mean()),
+            "safety_stops": int(final[keys.SAFETY_STOP][rows].sum()),
+            "per_participant": [
+                {"participant": b, "success": bool(ok), "peak_force_N": round(float(f), 2)}
+                for b, (ok, f) in enumerate(zip(success, peak[rows], strict=True))
+            ],
+        }
+    return out
+
+
+def check_scenarios(
+    path: str | Path,
+    which: str = "evaluation",
+    oracle_horizons: list[int] | None = None,
+) -> dict[str, Any]:
+    """Both scenarios over one participant list: the rows and the share that behaves; with
+    ``oracle_horizons``, the oracle's success at each of them too."""
     participants = load_participants(path, which)
     report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED}
     for scenario in ("catch", "full_arm"):
         rows = straight_pulls(scenario, participants)
         share = sum(r["as_in_the_paper"] for r in rows) / len(rows)
         report[scenario] = {"as_in_the_paper": share, "rows": rows}
+        if oracle_horizons:
+            report[scenario]["oracle"] = oracle_trials(scenario, participants, oracle_horizons)
     report["criteria"] = {
         "catch": f"10 N stop before the gripper passes the fist's X + {CATCH_MARGIN} m, "
         "fist carrying more than forearm + upper arm",
@@ -129,4 +184,4 @@ def check_scenarios(path: str | Path, which: str = "evaluation") -> dict[str, An
     return report
 
 
-__all__ = ["check_scenarios", "load_participants", "straight_pulls"]
+__all__ = ["check_scenarios", "load_participants", "oracle_trials", "straight_pulls"]
