@@ -10,6 +10,8 @@ value) and an unknown key is an error.
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
     hmpc demo [recipes/demo.yaml]
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
+    hmpc render --scenario full_arm --controller mpc [--participant 3] --out outputs/render
+    hmpc select [recipes/select.yaml]   # rank (F, G) pairs by closed loop on validation arms
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
 answered with one line on stderr naming the file or key, and exit status 2.
@@ -41,6 +43,7 @@ def _run(argv: list[str] | None) -> int:
         ("collect", "recipes/collect.yaml"),
         ("train", None),
         ("demo", "recipes/demo.yaml"),
+        ("select", "recipes/select.yaml"),
     ):
         p = sub.add_parser(name)
         p.add_argument("recipe", nargs="?" if default else None, default=default)
@@ -79,6 +82,14 @@ def _run(argv: list[str] | None) -> int:
     cs.add_argument("participants", nargs="?", default="recipes/participants.yaml")
     cs.add_argument("--list", default="evaluation", help="which participant list of the file")
     cs.add_argument("--out", default="outputs/scenario_check.json")
+    rd = sub.add_parser("render", help="one trial in 3D: PNG key frames and an animated GIF")
+    rd.add_argument("recipe", nargs="?", default="recipes/render.yaml")
+    rd.add_argument("--scenario", help="full_arm | catch")
+    rd.add_argument("--controller", choices=("straight", "mpc", "oracle"))
+    rd.add_argument("--horizon", type=int, help="env steps (20: 0.2 s) for mpc and oracle")
+    rd.add_argument("--participant", type=int, help="index into the evaluation participants")
+    rd.add_argument("--out", help="output folder")
+    rd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -126,6 +137,26 @@ def _run(argv: list[str] | None) -> int:
         for scenario in ("catch", "full_arm"):
             print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
         print(f"rows: {args.out}")
+    elif args.command == "render":
+        from hmpc.eval.render import render_from_recipe
+
+        flags = {
+            "scenario": args.scenario,
+            "controller": args.controller,
+            "horizon_steps": args.horizon,
+            "participant": args.participant,
+            "out_dir": args.out,
+        }
+        overrides = {k: v for k, v in flags.items() if v is not None}
+        for path in render_from_recipe(
+            load_recipe(args.recipe, {**overrides, **parse_overrides(args.set)})
+        ):
+            print(path)
+    elif args.command == "select":
+        from hmpc.eval.select import select_models
+
+        report = select_models(load_recipe(args.recipe, parse_overrides(args.set)))
+        print(report["markdown"])
     elif args.command == "demo":
         from hmpc.eval.demo import run_demo
 

@@ -76,3 +76,5 @@ SCRIPT_STEP = "script_step"  # (1,) int64: its steps into that segment
 VALID = "valid"  # (N,) bool: the trial is usable as training data
 PARTICIPANT = "participant"  # (N,) int64: body/participant id, for splits by participant
 ANTHROPOMETRY = "anthropometry"  # (N, 8) float32: the arm's lengths, ANTHROPOMETRY_RANGES order
+# Closed-loop collection (driver mpc) also stores CANDIDATE_INDEX (N, T), the executed candidate.
+PLANNED_INDEX = "planned_index"  # (N, T) int64: the controller's own choice there (argmin J)

@@ -43,12 +43,14 @@ from hmpc.data.dataset import (
     check_dataset,
     dataset_fingerprint,
     decision_steps,
+    held_out_trials,
     load_dataset,
     split_trials,
 )
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
+    ANTHROPOMETRY,
     CHANNEL_GROUPS,
     FORCE_MAP,
     IS_INIT,
@@ -81,6 +83,8 @@ __all__ = [
 TARGET_FORCE_MAP = "target_force_map"  # (T, 37) in estimator sequences
 _STATE_FORMAT = "hmpc.training.state/1"
 _KINDS = ("estimator", "predictor")
+# Recipe keys that are not training settings (not stored in the checkpoint's recipe).
+_RECIPE_PATHS = ("kind", "dataset", "out_dir", "held_out_participants")
 # Keys a resumed run may change (stopping rule and logging); anything else must match.
 _RESUMABLE = {"train.max_epochs", "train.patience", "train.resume", "log"}
 
@@ -193,23 +197,51 @@ def _check_values(c: dict) -> None:
 def train_from_recipe(recipe_path: str | Path, overrides: Mapping | None = None) -> Path:
     """Train what a recipe describes; returns the best checkpoint's path.
 
-    The recipe holds ``kind`` (estimator | predictor), ``dataset`` (a chunk directory, see
-    :func:`~hmpc.data.dataset.load_dataset`), ``out_dir`` (paths relative to the working
-    directory) and any :func:`default_config` sections (the others keep their defaults).
-    ``overrides`` follow :func:`hmpc.config.apply_overrides`, e.g. ``{"train.max_epochs": 5}``.
+    The recipe holds ``kind`` (estimator | predictor), ``dataset`` (a chunk directory or a
+    list of them, see :func:`~hmpc.data.dataset.load_dataset`), ``out_dir`` (paths relative to
+    the working directory), optionally ``held_out_participants`` (a participants file: a
+    dataset with a trial on one of its arms is refused) and any :func:`default_config`
+    sections (the others keep their defaults). ``overrides`` follow
+    :func:`hmpc.config.apply_overrides`, e.g. ``{"train.max_epochs": 5}``.
     """
     recipe = load_recipe(recipe_path)
     for key in ("kind", "dataset", "out_dir"):
         if key not in recipe:
             raise UserError(f"{recipe_path}: the recipe is missing {key!r}")
-    kind, dataset, out_dir = recipe.pop("kind"), recipe.pop("dataset"), recipe.pop("out_dir")
+    paths = {key: recipe.pop(key) for key in _RECIPE_PATHS if key in recipe}
+    kind = paths["kind"]
     _check_kind(kind)
-    full = {"kind": kind, "dataset": dataset, "out_dir": out_dir, **resolve_config(kind, recipe)}
+    full = {**paths, **resolve_config(kind, recipe)}
     full = apply_overrides(full, overrides or {}, str(recipe_path))
-    kind, dataset, out_dir = full.pop("kind"), full.pop("dataset"), full.pop("out_dir")
-    _check_kind(kind)
-    train = train_estimator if kind == "estimator" else train_predictor
-    return train(full, dataset, out_dir)
+    paths = {key: full.pop(key) for key in _RECIPE_PATHS if key in full}
+    _check_kind(paths["kind"])
+    dataset = load_dataset(paths["dataset"])
+    if paths.get("held_out_participants") is not None:
+        _refuse_held_out(dataset, paths["held_out_participants"])
+    train = train_estimator if paths["kind"] == "estimator" else train_predictor
+    return train(full, dataset, paths["out_dir"])
+
+
+def _refuse_held_out(dataset: TensorDictBase, participants_path: str | Path) -> None:
+    """:class:`UserError` if a trial of ``dataset`` is on an arm of the participants file."""
+    from hmpc.eval.scenario_check import load_participants
+
+    if ANTHROPOMETRY not in dataset.keys():
+        raise UserError(
+            f"held_out_participants: the dataset has no {ANTHROPOMETRY!r} entry, so its arms "
+            "cannot be checked (set held_out_participants: null to train anyway)"
+        )
+    arms = [
+        a
+        for which in load_recipe(participants_path)
+        for a in load_participants(participants_path, which)
+    ]
+    held = held_out_trials(dataset, arms)
+    if len(held):
+        raise UserError(
+            f"dataset trial {int(held[0])} is on an arm of {participants_path} ({len(held)} "
+            "trials in all): those participants are held out from training"
+        )
 
 
 # --- data ----------------------------------------------------------------------------------

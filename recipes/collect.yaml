@@ -1,5 +1,6 @@
 # Self-supervised data collection (paper Sec. III): `hmpc collect recipes/collect.yaml`.
 # Rerunning the same command resumes; chunk i is seeded with seed + i.
+driver: random            # random actions (this recipe) | mpc (recipes/collect_mpc.yaml)
 out_dir: data/dressing
 trials: 4000              # the paper used 10,800; see the README for how long this takes here
 trials_per_chunk: 25      # trials simulated together (one batched env) and written as one chunk
@@ -8,6 +9,7 @@ steps: 600                # 6 s per trial at 100 Hz; a new random action every 2
 seed: 0
 device: cpu
 progress: true
+held_out_participants: recipes/participants.yaml   # arms never collected (evaluation, validation)
 candidate_fraction: 0.5   # share of draws taken from the planner's 28 candidates (perturbed)
 perturbation: 0.02        # m/s std added to a candidate draw (0.1x of it on yaw)
 uniform_low: [0.0, -0.12, -0.12, -0.02]   # the other draws: uniform in this box

@@ -3,7 +3,8 @@
 # required; every other key is optional (defaults: hmpc.train.default_config) and unknown
 # keys are an error. Paths are relative to the working directory.
 kind: predictor
-dataset: data/dressing          # directory of chunk_*/ memory-mapped TensorDicts
+dataset: data/dressing          # directory of chunk_*/ memory-mapped TensorDicts, or a list
+held_out_participants: recipes/participants.yaml  # refuse data on these arms (null: no check)
 out_dir: outputs/train/predictor
 seed: 0                         # weight init and mini-batch order
 device: cpu

@@ -96,8 +96,8 @@ def test_config_merges_over_defaults():
 def test_shipped_recipes_are_complete_and_valid(kind):
     recipe = load_recipe(RECIPES / f"train_{kind}.yaml")
     assert recipe.pop("kind") == kind
-    assert {"dataset", "out_dir"} <= set(recipe)
-    recipe.pop("dataset"), recipe.pop("out_dir")
+    assert {"dataset", "out_dir", "held_out_participants"} <= set(recipe)
+    recipe.pop("dataset"), recipe.pop("out_dir"), recipe.pop("held_out_participants")
     assert resolve_config(kind, recipe) == recipe  # valid, and nothing left to defaults
     assert _key_paths(recipe) == _key_paths(default_config(kind))
 

@@ -1,9 +1,24 @@
-"""Self-supervised data collection: random actions at 5 Hz in the ``random`` scenario.
+"""Data collection: trials at 5 Hz decisions, driven by random actions or by the MPC itself.
 
-No reward and no goal (paper Sec. III): each trial starts at a random pose in front of a random
-participant's fist and a new random action is drawn every 0.2 s. Half the draws are one of the
-planner's 28 candidates (perturbed), half are uniform over a box around them, so the data covers
-the candidates and the velocities and yaw changes around them.
+Two drivers (``driver:`` in the recipe), one dataset layout:
+
+- ``random`` (``recipes/collect.yaml``, paper Sec. III): self-supervised, no reward and no goal.
+  Each trial starts at a random pose in front of a random participant's fist and a new random
+  action is drawn every 0.2 s. Half the draws are one of the planner's 28 candidates
+  (perturbed), half are uniform over a box around them, so the data covers the candidates and
+  the velocities and yaw changes around them.
+- ``mpc`` (``recipes/collect_mpc.yaml``): closed-loop data for DAgger-style aggregation. The
+  learned controller (F, G from ``checkpoints``, the fixed set of ``recipes/mpc.yaml``, horizon
+  ``horizon_steps``) chooses every action, so the data covers the states it visits; with
+  probability ``epsilon`` a decision takes a uniformly random candidate instead of the
+  cheapest (:class:`ExploringPlanner`), and Gaussian noise (``action_noise`` m/s, 0.1x of it on
+  yaw) is added to the executed action. Its chunks also hold ``candidate_index`` (the executed
+  candidate) and ``planned_index`` (the controller's own choice), per step.
+
+Neither driver has the safety monitor: collection keeps the forces past the controller's stop
+(up to the env's ``force_limit``). Both draw a new random arm per trial; an arm of
+``held_out_participants`` (``recipes/participants.yaml``: the evaluation and validation
+people) is refused, so those people are never training data.
 
 Storage: ``out_dir/chunk_00000/ ...`` — one memory-mapped TensorDict per chunk of trials, in
 the format `hmpc.train.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
@@ -12,7 +27,8 @@ the chunks in flight; rerunning the same command skips finished chunks and, beca
 ``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. A trial
 that diverged (``sim_error``), drove the gripper into the arm, left the workspace or hit the
 collection force limit is marked invalid and counted by reason; it is never part of the clean
-data.
+data. Train on several collections at once with ``dataset: [dir1, dir2]``
+(:func:`hmpc.data.dataset.load_dataset`).
 
 Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
 ``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
@@ -40,13 +56,19 @@ from tqdm.auto import tqdm
 
 from hmpc import keys
 from hmpc.config import UserError, load_recipe
-from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
+from hmpc.data.dataset import held_out_trials
+from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
-from hmpc.mpc.policy import DecisionPolicy
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.planner import FixedSetPlanner, Plan
+from hmpc.mpc.policy import DecisionPolicy, HapticMPCPolicy, load_model, mpc_recipe
 
-COLLECT_KEYS = {
+DRIVERS = ("random", "mpc")
+# Keys every recipe has (driver: random when absent), then each driver's own.
+COMMON_KEYS = {
     "out_dir",
     "trials",
     "trials_per_chunk",
@@ -54,14 +76,16 @@ COLLECT_KEYS = {
     "steps",
     "seed",
     "device",
-    "candidate_fraction",
-    "perturbation",
-    "uniform_low",
-    "uniform_high",
-    "candidates",
     "env",
     "progress",
+    "driver",
+    "held_out_participants",
 }
+DRIVER_KEYS = {
+    "random": {"candidate_fraction", "perturbation", "uniform_low", "uniform_high", "candidates"},
+    "mpc": {"mpc", "checkpoints", "horizon_steps", "epsilon", "action_noise"},
+}
+OPTIONAL_KEYS = {"progress", "driver", "held_out_participants"}
 EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
 # Observation entries stored per step, next to the action.
 RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
@@ -110,6 +134,99 @@ class RandomDecisionPolicy(DecisionPolicy):
         return self.draw(x.shape[0])
 
 
+class ExploringPlanner(FixedSetPlanner):
+    """The fixed-set planner with exploration, for closed-loop data collection.
+
+    Each decision scores the whole set as :class:`FixedSetPlanner` does; then, per env, with
+    probability ``epsilon`` a uniformly random candidate replaces the cheapest one (its
+    ``index`` is the executed candidate, so the controller commits that candidate's predictor
+    state), and Gaussian noise of std ``action_noise`` m/s (0.1x of it, in rad per step, on
+    yaw) is added to the action. ``epsilon = 0`` and ``action_noise = 0`` plan exactly as
+    :class:`FixedSetPlanner`.
+
+    Example:
+        >>> from tensordict import TensorDict
+        >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
+        >>> recipe = mpc_recipe("recipes/mpc.yaml")
+        >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
+        >>> env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]))
+        >>> candidates = CandidateSet.from_config(recipe["candidates"])
+        >>> planner = ExploringPlanner(env, candidates, 1.0, 0.0, torch.Generator())
+        >>> with torch.no_grad():
+        ...     plan = planner.plan(env.reset(TensorDict(batch_size=[3])))
+        >>> torch.equal(plan.action, candidates.actions[plan.index])
+        True
+    """
+
+    def __init__(
+        self,
+        env: HapticModelEnv,
+        candidates: CandidateSet,
+        epsilon: float,
+        action_noise: float,
+        generator: torch.Generator,
+    ) -> None:
+        self.check(epsilon, action_noise)
+        super().__init__(env, candidates)
+        self.epsilon, self.action_noise, self.g = float(epsilon), float(action_noise), generator
+
+    @staticmethod
+    def check(epsilon: Any, action_noise: Any) -> None:
+        """:class:`UserError` unless ``0 <= epsilon <= 1`` and ``action_noise >= 0``."""
+        number = (int, float)
+        if not (isinstance(epsilon, number) and 0.0 <= epsilon <= 1.0):
+            raise UserError(f"collect.epsilon must lie in [0, 1], got {epsilon!r}")
+        if not (isinstance(action_noise, number) and action_noise >= 0.0):
+            raise UserError(f"collect.action_noise must be >= 0 m/s, got {action_noise!r}")
+
+    def plan(self, tensordict: TensorDictBase) -> Plan:
+        plan = super().plan(tensordict)
+        n, k = plan.index.shape[0], len(self.candidates)
+        explore = torch.rand(n, generator=self.g) < self.epsilon
+        other = torch.randint(k, (n,), generator=self.g)
+        noise = torch.randn(n, keys.ACTION_DIM, generator=self.g) * torch.tensor(
+            [1.0, 1.0, 1.0, 0.1]
+        )
+        index = torch.where(explore.to(plan.index.device), other.to(plan.index.device), plan.index)
+        action = self.candidates[index] + self.action_noise * noise.to(self.candidates.device)
+        return Plan(action, index, plan.costs, plan.forecast)
+
+
+def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPolicy:
+    """The learned controller of ``cfg['mpc']`` with exploration and no safety monitor."""
+    recipe = mpc_recipe(cfg["mpc"])
+    if recipe["planner"] != "fixed_set":
+        raise UserError(
+            f"collect: driver mpc explores the fixed candidate set; {cfg['mpc']} has "
+            f"planner {recipe['planner']!r}, not 'fixed_set'"
+        )
+    if recipe["replan_every"] != keys.STEPS_PER_DECISION:
+        raise UserError(
+            f"collect: the dataset holds each action for {keys.STEPS_PER_DECISION} steps; "
+            f"{cfg['mpc']} replans every {recipe['replan_every']}"
+        )
+    model = load_model(cfg["checkpoints"])
+    env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]), cfg["horizon_steps"])
+    planner = ExploringPlanner(
+        env,
+        CandidateSet.from_config(recipe["candidates"]),
+        cfg["epsilon"],
+        cfg["action_noise"],
+        generator,
+    )
+    return HapticMPCPolicy(planner, safety=None, replan_every=keys.STEPS_PER_DECISION)
+
+
+def held_out_participants(cfg: dict[str, Any]) -> list[Anthropometry]:
+    """Every participant of every list in ``cfg['held_out_participants']`` (none if unset)."""
+    from hmpc.eval.scenario_check import load_participants
+
+    path = cfg.get("held_out_participants")
+    if path is None:
+        return []
+    return [arm for which in load_recipe(path) for arm in load_participants(path, which)]
+
+
 class FixedLengthTrials(Transform):
     """Collection trials run a fixed number of steps whatever happens: ``done`` is cleared, so
     ``env.rollout`` neither stops nor resets; the flags that would have ended a trial stay in
@@ -133,8 +250,12 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         {"scenario": "random", "randomize_participant": True, **cfg.get("env", {})}, "collect.env"
     )
     generator = torch.Generator().manual_seed(seed)
-    candidates = CandidateSet.from_config(cfg["candidates"]).actions
-    policy = RandomDecisionPolicy(candidates, cfg, generator)
+    driver = cfg.get("driver", "random")
+    if driver == "random":
+        candidates = CandidateSet.from_config(cfg["candidates"]).actions
+        policy = RandomDecisionPolicy(candidates, cfg, generator)
+    else:
+        policy = mpc_driver(cfg, generator)
     env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
     env.append_transform(FixedLengthTrials())
     t0 = time.perf_counter()
@@ -148,6 +269,9 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     reached = first.amin(-1)
     reason = torch.where(reached < cfg["steps"], first.argmin(-1), -1)
     data = TensorDict({k: rollout[k].clone() for k in (*RECORDED, keys.ACTION)}, batch_size=[n])
+    if driver == "mpc":
+        data[keys.CANDIDATE_INDEX] = rollout["next", keys.CANDIDATE_INDEX].clone()
+        data[keys.PLANNED_INDEX] = rollout["next", keys.CANDIDATE_COST].argmin(-1)
     data[keys.VALID] = reason < 0
     data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
     participants = env.base_env.participants
@@ -155,11 +279,18 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         [[getattr(p, name) for name in ANTHROPOMETRY_RANGES] for p in participants],
         dtype=torch.float32,
     )
+    held = held_out_trials(data, held_out_participants(cfg))
+    if len(held):
+        raise UserError(
+            f"collect chunk {index}: trial {int(held[0])} is on an arm of "
+            f"{cfg['held_out_participants']} (held out from training); draw random arms"
+        )
     if tmp.exists():
         shutil.rmtree(tmp)
     data.memmap(tmp)
     meta = {
         "chunk": index,
+        "driver": driver,
         "seed": seed,
         "trials": n,
         "steps": cfg["steps"],
@@ -209,18 +340,32 @@ def provenance() -> dict[str, Any]:
 def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
     """The collection recipe with its references resolved; :class:`UserError` on a mistake."""
     cfg = load_recipe(cfg)
-    unknown = set(cfg) - COLLECT_KEYS
+    driver = cfg.get("driver", "random")
+    if driver not in DRIVERS:
+        raise UserError(f"collect.driver must be one of {DRIVERS}, got {driver!r}")
+    allowed = COMMON_KEYS | DRIVER_KEYS[driver]
+    unknown = set(cfg) - allowed
     if unknown:
         raise UserError(
-            f"unknown collect config key(s) {sorted(unknown)}; "
-            f"expected some of {sorted(COLLECT_KEYS)}"
+            f"unknown collect config key(s) {sorted(unknown)} for driver {driver!r}; "
+            f"expected some of {sorted(allowed)}"
         )
+    missing = allowed - OPTIONAL_KEYS - set(cfg)
+    if missing:
+        raise UserError(f"collect recipe (driver {driver!r}) is missing {sorted(missing)}")
     for k in ("trials", "trials_per_chunk", "workers", "steps"):
         if not isinstance(cfg[k], int) or cfg[k] < 1:
             raise UserError(f"collect.{k} must be an int >= 1, got {cfg[k]!r}")
     if cfg["steps"] % keys.STEPS_PER_DECISION:
         raise UserError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
     env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # fail early
+    if cfg.get("env", {}).get("randomize_participant", True) is not True:
+        raise UserError("collect.env.randomize_participant must stay true: every trial a new arm")
+    if driver == "mpc":
+        if not (isinstance(cfg["horizon_steps"], int) and cfg["horizon_steps"] >= 1):
+            raise UserError(f"collect.horizon_steps must be an int >= 1: {cfg['horizon_steps']!r}")
+        ExploringPlanner.check(cfg["epsilon"], cfg["action_noise"])
+    held_out_participants(cfg)  # the file reads
     return cfg
 
 

@@ -17,18 +17,27 @@ may hold NaN; valid ones must be finite.
 On disk (:func:`load_dataset`) a dataset is a directory of chunks ``chunk_*/`` (sorted by
 name), each written with ``td.memmap(path)`` from such a TensorDict of batch ``(n,)``
 (``valid``/``participant`` may also be ``(n, 1)``), read back with ``TensorDict.load_memmap``.
+A list of such directories is their concatenation, in order (aggregating random and
+closed-loop collections, DAgger-style): each directory's participant ids are shifted past the
+previous ones', so that ids stay unique and a split by participant keeps each arm's trials in
+one split; the first directory's trials keep their ids.
+
+The fixed participants of ``recipes/participants.yaml`` (evaluation and validation arms) are
+never training data: :func:`held_out_trials` finds trials on one of them.
 """
 
 from __future__ import annotations
 
 import hashlib
 import re
+from collections.abc import Sequence
 from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
 
 from hmpc.config import UserError
+from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
@@ -47,8 +56,11 @@ from hmpc.keys import (
 TARGET_MEASUREMENTS = "target_measurements"  # (J, 20, 13) in decision-step data
 
 
-def load_dataset(path: str | Path) -> TensorDict:
-    """Concatenate the memory-mapped chunks ``path/chunk_*/`` into one in-memory dataset."""
+def load_dataset(path: str | Path | Sequence[str | Path]) -> TensorDict:
+    """Concatenate the memory-mapped chunks ``path/chunk_*/`` into one in-memory dataset; a
+    list of directories concatenates their datasets (module doc)."""
+    if not isinstance(path, (str, Path)):
+        return _load_datasets(list(path))
     path = Path(path)
     chunks = sorted(p for p in path.glob("chunk_*") if p.is_dir())
     if not chunks:
@@ -85,6 +97,56 @@ def load_dataset(path: str | Path) -> TensorDict:
     except UserError as err:
         raise UserError(f"{path}: {err}") from None
     return dataset
+
+
+def _load_datasets(paths: list[str | Path]) -> TensorDict:
+    if not paths:
+        raise UserError("dataset: an empty list of dataset directories")
+    if len(set(map(str, paths))) != len(paths):
+        raise UserError(f"dataset: a directory is listed twice in {[str(p) for p in paths]}")
+    parts = [load_dataset(p) for p in paths]
+    lengths = {p[MEASUREMENT].shape[1] for p in parts}
+    if len(lengths) != 1:
+        raise UserError(f"datasets {[str(p) for p in paths]} have different trial lengths")
+    for key in (PARTICIPANT, ANTHROPOMETRY):
+        if len({key in p.keys() for p in parts}) != 1:
+            raise UserError(f"only some of the datasets {[str(p) for p in paths]} have {key!r}")
+    if PARTICIPANT in parts[0].keys():
+        offset = None
+        for part in parts:
+            ids = part[PARTICIPANT]
+            if offset is not None:
+                part[PARTICIPANT] = ids - ids.min() + offset
+            offset = int(part[PARTICIPANT].max()) + 1
+    dataset = torch.cat(parts, dim=0)
+    check_dataset(dataset)
+    return dataset
+
+
+def held_out_trials(
+    dataset: TensorDictBase, participants: Sequence[Anthropometry], tolerance: float = 1e-4
+) -> torch.Tensor:
+    """(M,) ids of the trials whose arm is one of ``participants`` (every length of
+    ``ANTHROPOMETRY_RANGES`` within ``tolerance`` m). Needs the ``anthropometry`` entry.
+
+    Example:
+        >>> arm = Anthropometry()
+        >>> lengths = torch.tensor([[getattr(arm, k) for k in ANTHROPOMETRY_RANGES]] * 2)
+        >>> lengths[1, 0] += 0.002  # 2 mm off: another arm
+        >>> data = TensorDict({ANTHROPOMETRY: lengths}, batch_size=[2])
+        >>> held_out_trials(data, [arm]).tolist()
+        [0]
+    """
+    if ANTHROPOMETRY not in dataset.keys():
+        raise UserError(f"the dataset has no {ANTHROPOMETRY!r} entry: its arms are unknown")
+    if not participants:
+        return torch.zeros(0, dtype=torch.long)
+    listed = torch.tensor(
+        [[getattr(p, k) for k in ANTHROPOMETRY_RANGES] for p in participants], dtype=torch.float64
+    )
+    arms = dataset[ANTHROPOMETRY].to(torch.float64)
+    close = ((arms[:, None] - listed[None]).abs() <= tolerance).all(-1).any(-1)
+    return close.nonzero().squeeze(1)
 
 
 def check_dataset(dataset: TensorDictBase) -> None:

@@ -1,0 +1,188 @@
+"""Closed-loop data: MPC-driven collection with exploration, aggregation, model selection."""
+
+from __future__ import annotations
+
+import copy
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from synthetic_dressing import make_dataset
+from tensordict import TensorDict
+
+from hmpc import keys
+from hmpc.config import UserError, load_recipe
+from hmpc.data.collect import ExploringPlanner, check_collect_config, collect
+from hmpc.data.dataset import dataset_fingerprint, held_out_trials, load_dataset, split_trials
+from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
+from hmpc.eval.scenario_check import load_participants
+from hmpc.eval.select import select_models
+from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.planner import FixedSetPlanner
+from hmpc.mpc.policy import mpc_recipe
+from hmpc.train import train_from_recipe
+
+ROOT = Path(__file__).parents[1]
+
+
+@pytest.fixture
+def mpc_cfg(tmp_path: Path, monkeypatch) -> dict:
+    monkeypatch.chdir(ROOT)
+    return load_recipe(
+        "recipes/collect_mpc.yaml",
+        {
+            "out_dir": str(tmp_path / "mpc_data"),
+            "trials": 2,
+            "trials_per_chunk": 2,
+            "workers": 1,
+            "steps": 60,
+            "progress": False,
+        },
+    )
+
+
+def _chunk(cfg: dict) -> TensorDict:
+    return TensorDict.load_memmap(Path(cfg["out_dir"]) / "chunk_00000")
+
+
+def _candidates() -> torch.Tensor:
+    return CandidateSet.from_config(mpc_recipe("recipes/mpc.yaml")["candidates"]).actions
+
+
+def test_greedy_mpc_collection_executes_the_controllers_choice(mpc_cfg):
+    cfg = {**mpc_cfg, "epsilon": 0.0, "action_noise": 0.0}
+    collect(cfg)
+    data = load_dataset(cfg["out_dir"])  # the random collection's layout
+    assert data[keys.ACTION].shape == (2, 60, keys.ACTION_DIM) and data[keys.VALID].all()
+    chunk = _chunk(cfg)
+    planned = chunk[keys.PLANNED_INDEX]
+    assert torch.equal(chunk[keys.CANDIDATE_INDEX], planned)
+    assert torch.equal(data[keys.ACTION], _candidates()[planned])
+    meta = json.loads((Path(cfg["out_dir"]) / "chunk_00000" / "collection.json").read_text())
+    assert meta["driver"] == "mpc"
+
+
+def test_exploring_collection_takes_random_candidates_and_noise(mpc_cfg):
+    cfg = {**mpc_cfg, "epsilon": 1.0, "action_noise": 0.0}
+    collect(cfg)
+    chunk = _chunk(cfg)
+    executed, planned = chunk[keys.CANDIDATE_INDEX], chunk[keys.PLANNED_INDEX]
+    assert torch.equal(chunk[keys.ACTION], _candidates()[executed])  # every action a candidate
+    decisions = slice(0, None, keys.STEPS_PER_DECISION)
+    assert (executed[:, decisions] != planned[:, decisions]).float().mean() > 0.5
+
+    noisy = {**mpc_cfg, "epsilon": 0.0, "action_noise": 0.01, "out_dir": cfg["out_dir"] + "_n"}
+    collect(noisy)
+    chunk = _chunk(noisy)
+    offset = chunk[keys.ACTION] - _candidates()[chunk[keys.PLANNED_INDEX]]
+    assert 0.0 < offset[..., :3].abs().max() < 0.06  # Gaussian noise of 1 cm/s
+    data = load_dataset(noisy["out_dir"])  # still held over each decision block
+    blocks = data[keys.ACTION].reshape(2, 3, keys.STEPS_PER_DECISION, keys.ACTION_DIM)
+    assert torch.equal(blocks, blocks[:, :, :1].expand_as(blocks))
+
+
+def test_exploring_planner_without_exploration_is_the_fixed_set_planner(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
+
+    torch.manual_seed(0)
+    recipe = mpc_recipe("recipes/mpc.yaml")
+    model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
+    env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]))
+    candidates = CandidateSet.from_config(recipe["candidates"])
+    td = env.reset(TensorDict(batch_size=[4]))
+    td[keys.MEASUREMENT] = torch.randn(4, keys.MEAS_DIM)
+    with torch.no_grad():
+        greedy = FixedSetPlanner(env, candidates).plan(td.clone())
+        same = ExploringPlanner(env, candidates, 0.0, 0.0, torch.Generator()).plan(td.clone())
+    assert torch.equal(same.index, greedy.index) and torch.equal(same.action, greedy.action)
+    with pytest.raises(UserError, match="epsilon"):
+        ExploringPlanner(env, candidates, 1.5, 0.0, torch.Generator())
+
+
+def test_collection_refuses_fixed_arms_and_bad_keys(mpc_cfg):
+    bad = copy.deepcopy(mpc_cfg)
+    bad["env"]["randomize_participant"] = False
+    with pytest.raises(UserError, match="randomize_participant"):
+        check_collect_config(bad)
+    with pytest.raises(UserError, match="candidate_fraction"):
+        check_collect_config({**mpc_cfg, "candidate_fraction": 0.5})  # the random driver's
+    missing = {k: v for k, v in mpc_cfg.items() if k != "epsilon"}
+    with pytest.raises(UserError, match="missing"):
+        check_collect_config(missing)
+
+
+def _write(dataset: TensorDict, path: Path, chunk: int = 2) -> Path:
+    for i in range(0, dataset.batch_size[0], chunk):
+        dataset[i : i + chunk].memmap(path / f"chunk_{i // chunk:05d}")
+    return path
+
+
+def _with_arms(dataset: TensorDict, seed: int) -> TensorDict:
+    g = torch.Generator().manual_seed(seed)
+    arms = [Anthropometry.sample(g) for _ in range(dataset.batch_size[0])]
+    dataset[keys.ANTHROPOMETRY] = torch.tensor(
+        [[getattr(a, k) for k in ANTHROPOMETRY_RANGES] for a in arms], dtype=torch.float32
+    )
+    dataset[keys.PARTICIPANT] = torch.arange(dataset.batch_size[0])
+    return dataset
+
+
+def test_aggregation_concatenates_and_keeps_participants_apart(tmp_path):
+    a = _write(_with_arms(make_dataset(n_trials=8, n_blocks=2, seed=0), 0), tmp_path / "a")
+    b = _write(_with_arms(make_dataset(n_trials=6, n_blocks=2, seed=1), 1), tmp_path / "b")
+    first, both = load_dataset(a), load_dataset([a, b])
+    assert both.batch_size == (14,)
+    assert dataset_fingerprint(both[:8]) == dataset_fingerprint(first)  # the first keeps its ids
+    assert torch.equal(
+        both[8:][keys.FORCE_MAP].nan_to_num(), load_dataset(b)[keys.FORCE_MAP].nan_to_num()
+    )
+    assert both[keys.PARTICIPANT].unique().numel() == 14  # no id shared across collections
+    splits = split_trials(both, 0.2, 0.2, seed=0, by_participant=True)
+    owners = {k: set(both[keys.PARTICIPANT][v].tolist()) for k, v in splits.items()}
+    assert owners["train"].isdisjoint(owners["val"] | owners["test"])
+    assert sum(len(v) for v in splits.values()) == int(both[keys.VALID].sum())
+    assert dataset_fingerprint(load_dataset([a])) == dataset_fingerprint(first)
+    with pytest.raises(UserError, match="twice"):
+        load_dataset([a, a])
+
+
+def test_training_refuses_data_on_evaluation_arms(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    data = _with_arms(make_dataset(n_trials=6, n_blocks=2, seed=0), 0)
+    person = load_participants("recipes/participants.yaml", "evaluation")[3]
+    data[keys.ANTHROPOMETRY][4] = torch.tensor([getattr(person, k) for k in ANTHROPOMETRY_RANGES])
+    assert held_out_trials(data, [person]).tolist() == [4]
+    path = _write(data, tmp_path / "leaky")
+    recipe = yaml.safe_load((ROOT / "recipes" / "train_estimator.yaml").read_text())
+    recipe.update(dataset=[str(path)], out_dir=str(tmp_path / "out"))
+    (tmp_path / "r.yaml").write_text(yaml.safe_dump(recipe))
+    with pytest.raises(UserError, match="trial 4 is on an arm of recipes/participants.yaml"):
+        train_from_recipe(tmp_path / "r.yaml")
+
+
+def test_select_ranks_pairs_by_closed_loop_on_validation_arms(tmp_path, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    lists = yaml.safe_load((ROOT / "recipes" / "participants.yaml").read_text())
+    people = tmp_path / "people.yaml"
+    people.write_text(yaml.safe_dump({"validation": lists["validation"][:1]}))
+    recipe = load_recipe(
+        "recipes/select.yaml",
+        {"participants": str(people), "max_steps": 40, "out_dir": str(tmp_path), "progress": False},
+    )
+    report = select_models(recipe)
+    assert {r["model"] for r in report["ranking"]} == set(recipe["models"])
+    keys_ = [(-r["success_rate"], r["mean_peak_force_N"]) for r in report["ranking"]]
+    assert keys_ == sorted(keys_)
+    for scenario in ("full_arm", "catch"):
+        for row in report["scenarios"][scenario].values():
+            assert len(row["success"]) == 1 and 0.0 <= row["peak_force_N"][0] < 20.0
+    saved = json.loads((tmp_path / "selection.json").read_text())
+    assert saved["ranking"] == report["ranking"]
+    assert "| 1 |" in (tmp_path / "selection.md").read_text()
+    with pytest.raises(UserError, match="evaluation"):
+        select_models({**recipe, "list": "evaluation"})
