@@ -13,7 +13,7 @@ participant: null              # null: the default arm
 max_steps: 1500                # 15 s
 seed: 0
 out_dir: outputs/render
-keyframes: 4                   # PNGs: this many evenly spaced steps, or a list of steps
+keyframes: 4                   # PNGs: this many evenly spaced steps, or a list (-1: the last)
 gif: true                      # the whole trial as an animated GIF
 every: 5                       # GIF: one frame every 5 env steps (0.05 s), played in real time
 dpi: 100                       # PNGs (the GIF uses 0.8x)

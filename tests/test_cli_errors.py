@@ -92,3 +92,10 @@ def test_invalid_yaml_recipe(tmp_path, capsys):
 
 def test_bad_env_value_in_a_recipe(capsys):
     _fails(capsys, ["collect", "--set", "env.max_steps=-5"], "collect.env", "max_steps")
+
+
+def test_render_and_select_and_closed_loop_collection_mistakes(capsys):
+    _fails(capsys, ["render", "--participant", "99"], "participant", "evaluation participants")
+    _fails(capsys, ["render", "--scenario", "nope"], "render.env", "unknown scenario 'nope'")
+    _fails(capsys, ["select", "--set", "list=evaluation"], "validation list")
+    _fails(capsys, ["collect", "recipes/collect_mpc.yaml", "--set", "epsilon=2"], "epsilon")

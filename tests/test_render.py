@@ -54,7 +54,7 @@ def test_capsule_polygons_lie_on_the_capsule_surface():
 
 def test_keyframes_are_evenly_spaced_and_checked():
     assert keyframe_steps(30, 4) == [0, 10, 20, 30]
-    assert keyframe_steps(30, [5, 30]) == [5, 30]
+    assert keyframe_steps(30, [5, 30, -1]) == [5, 30, 30]
     with pytest.raises(ValueError, match="outside"):
         keyframe_steps(30, [31])
 

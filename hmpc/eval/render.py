@@ -252,7 +252,7 @@ class _Scene:
         ax.set_ylim(low[1], high[1])
         ax.set_zlim(low[2], high[2])
         ax.set_box_aspect(high - low, zoom=1.25)
-        ax.view_init(elev=28, azim=-55)
+        ax.view_init(elev=22, azim=-115)
         ax.set_xlabel("x [m]", labelpad=-4)
         ax.set_ylabel("y [m]", labelpad=-4)
         ax.set_zlabel("z [m]", labelpad=-4)
@@ -317,16 +317,15 @@ class _Scene:
 
 def keyframe_steps(steps: int, keyframes: int | Sequence[int]) -> list[int]:
     """Steps to draw as PNGs: ``keyframes`` evenly spaced ones from the start to the last step
-    (an int), or the given steps (each checked to lie in ``[0, steps]``)."""
+    (an int), or the given steps (negative ones count from the end: -1 is the last step)."""
     if isinstance(keyframes, int):
         if keyframes < 1:
             raise ValueError(f"keyframes must be >= 1, got {keyframes}")
         return sorted({round(i * steps / max(keyframes - 1, 1)) for i in range(keyframes)})
-    out = [int(s) for s in keyframes]
-    bad = [s for s in out if not 0 <= s <= steps]
+    bad = [s for s in keyframes if not -(steps + 1) <= int(s) <= steps]
     if bad:
         raise ValueError(f"key frames {bad} lie outside the trial's steps [0, {steps}]")
-    return out
+    return [int(s) % (steps + 1) for s in keyframes]
 
 
 def render_trajectory(
