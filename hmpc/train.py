@@ -215,6 +215,7 @@ def train_from_recipe(recipe_path: str | Path, overrides: Mapping | None = None)
     full = apply_overrides(full, overrides or {}, str(recipe_path))
     paths = {key: full.pop(key) for key in _RECIPE_PATHS if key in full}
     _check_kind(paths["kind"])
+    full = resolve_config(paths["kind"], full)  # a bad setting is named before data is read
     dataset = load_dataset(paths["dataset"])
     if paths.get("held_out_participants") is not None:
         _refuse_held_out(dataset, paths["held_out_participants"])

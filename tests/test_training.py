@@ -386,6 +386,7 @@ def test_wandb_offline_logging_and_recipe_entry_point(dataset, tmp_path):
     dataset.memmap(tmp_path / "data" / "chunk_000")
     recipe = load_recipe(RECIPES / "train_predictor.yaml")
     recipe.update(dataset=str(tmp_path / "data"), out_dir=str(tmp_path / "out"))
+    recipe["held_out_participants"] = None  # synthetic trials: no arms to check
     (tmp_path / "recipe.yaml").write_text(yaml.safe_dump(recipe))
     overrides = {"model": TINY, "train.max_epochs": 2, "log.progress": False}
     path = train_from_recipe(tmp_path / "recipe.yaml", overrides)
