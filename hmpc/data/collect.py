@@ -141,7 +141,8 @@ class ExploringPlanner(FixedSetPlanner):
     probability ``epsilon`` a uniformly random candidate replaces the cheapest one (its
     ``index`` is the executed candidate, so the controller commits that candidate's predictor
     state), and Gaussian noise of std ``action_noise`` m/s (0.1x of it, in rad per step, on
-    yaw) is added to the action. ``epsilon = 0`` and ``action_noise = 0`` plan exactly as
+    yaw) is added to the action (the committed predictor state stays the candidate's: G never
+    saw the noise). ``epsilon = 0`` and ``action_noise = 0`` plan exactly as
     :class:`FixedSetPlanner`.
 
     Example:

@@ -1,1 +1,2 @@
-"""Evaluation: the rollout path, held-out metrics, decision regret and the demo."""
+"""Evaluation: the rollout path, held-out metrics, decision regret, closed-loop model selection,
+pictures of a trial and the demo."""
