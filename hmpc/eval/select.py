@@ -23,6 +23,7 @@ import torch
 
 from hmpc import keys
 from hmpc.config import UserError
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
 from hmpc.eval.scenario_check import load_participants
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
@@ -45,7 +46,9 @@ SELECT_KEYS = {
 def closed_loop_rows(
     scenario: str, policies: dict[str, HapticMPCPolicy], arms: list, recipe: dict[str, Any]
 ) -> dict[str, dict[str, Any]]:
-    """One trial per (pair, participant) on ``scenario``; per pair: successes, peak forces."""
+    """One trial per (pair, participant) on ``scenario``; per pair: each trial's success, peak
+    gripper force and length (steps), and how many ended at a 10 N stop, collision, the
+    workspace's edge or a divergence."""
     fields = {"scenario": scenario, **recipe.get("env", {})}
     config = env_config(fields, "select.env")
     rows = len(arms)
@@ -55,7 +58,8 @@ def closed_loop_rows(
     env.append_transform(policy.make_tensordict_primer())
     label = f"select {scenario}" if recipe.get("progress", True) else None
     rollout = run_episodes(env, policy, int(recipe["max_steps"]), progress=label)
-    final = episode_summary(rollout, (keys.SUCCESS, keys.SAFETY_STOP))
+    flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
+    final = episode_summary(rollout, flags)
     force = torch.linalg.vector_norm(rollout["next", keys.MEASUREMENT][..., keys.FORCE], dim=-1)
     peak = torch.where(final["live"], force, 0.0).amax(-1)
     out = {}
@@ -64,6 +68,10 @@ def closed_loop_rows(
         out[name] = {
             "success": final[keys.SUCCESS][sl].int().tolist(),
             "safety_stops": int(final[keys.SAFETY_STOP][sl].sum()),
+            "gripper_collisions": int(final[GRIPPER_COLLISION][sl].sum()),
+            "out_of_reach": int(final[OUT_OF_REACH][sl].sum()),
+            "sim_errors": int(final[keys.SIM_ERROR][sl].sum()),
+            "steps": final["steps"][sl].tolist(),
             "peak_force_N": [round(float(f), 3) for f in peak[sl]],
         }
     return out
