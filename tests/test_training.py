@@ -96,8 +96,8 @@ def test_config_merges_over_defaults():
 def test_shipped_recipes_are_complete_and_valid(kind):
     recipe = load_recipe(RECIPES / f"train_{kind}.yaml")
     assert recipe.pop("kind") == kind
-    assert {"dataset", "out_dir"} <= set(recipe)
-    recipe.pop("dataset"), recipe.pop("out_dir")
+    assert {"dataset", "out_dir", "held_out_participants"} <= set(recipe)
+    recipe.pop("dataset"), recipe.pop("out_dir"), recipe.pop("held_out_participants")
     assert resolve_config(kind, recipe) == recipe  # valid, and nothing left to defaults
     assert _key_paths(recipe) == _key_paths(default_config(kind))
 
@@ -386,6 +386,7 @@ def test_wandb_offline_logging_and_recipe_entry_point(dataset, tmp_path):
     dataset.memmap(tmp_path / "data" / "chunk_000")
     recipe = load_recipe(RECIPES / "train_predictor.yaml")
     recipe.update(dataset=str(tmp_path / "data"), out_dir=str(tmp_path / "out"))
+    recipe["held_out_participants"] = None  # synthetic trials: no arms to check
     (tmp_path / "recipe.yaml").write_text(yaml.safe_dump(recipe))
     overrides = {"model": TINY, "train.max_epochs": 2, "log.progress": False}
     path = train_from_recipe(tmp_path / "recipe.yaml", overrides)
