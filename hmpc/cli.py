@@ -10,6 +10,7 @@ value) and an unknown key is an error.
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
     hmpc demo [recipes/demo.yaml]
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
+    hmpc sysid recipes/sysid.yaml | sysid-record recipes/sysid_record.yaml | sysid-convert LOG
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
 answered with one line on stderr naming the file or key, and exit status 2.
@@ -79,6 +80,13 @@ def _run(argv: list[str] | None) -> int:
     cs.add_argument("participants", nargs="?", default="recipes/participants.yaml")
     cs.add_argument("--list", default="evaluation", help="which participant list of the file")
     cs.add_argument("--out", default="outputs/scenario_check.json")
+    for name, default in (("sysid", "recipes/sysid.yaml"), ("sysid-record", None)):
+        p = sub.add_parser(name, help="system identification (docs/sysid.md)")
+        p.add_argument("recipe", nargs="?" if default else None, default=default)
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    sc = sub.add_parser("sysid-convert", help="a robot log (CSV/NPZ) to recorded trials")
+    sc.add_argument("log", help="CSV or NPZ with the columns of docs/sysid.md")
+    sc.add_argument("--out", required=True, help="recorded-trials directory to write")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -126,6 +134,15 @@ def _run(argv: list[str] | None) -> int:
         for scenario in ("catch", "full_arm"):
             print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
         print(f"rows: {args.out}")
+    elif args.command.startswith("sysid"):
+        from hmpc.sysid import convert, fit, record
+
+        if args.command == "sysid-convert":
+            print(json.dumps(convert.convert_log(args.log, args.out), indent=1))
+        else:
+            run = fit.run_sysid if args.command == "sysid" else record.record
+            report = run(load_recipe(args.recipe, parse_overrides(args.set)))
+            print(json.dumps(report.get("recovery", report), indent=1))
     elif args.command == "demo":
         from hmpc.eval.demo import run_demo
 

@@ -188,6 +188,7 @@ class DressingEnv(EnvBase):
         self._rest_shape = torch.zeros(B, V, 3, device=dev)
         self._tare = torch.zeros(B, 6, device=dev)
         self.rim_drop = torch.zeros(B, device=dev)
+        self.start_positions: torch.Tensor | None = None  # (B, 3): see set_start_positions
         self._settle(torch.ones(B, dtype=torch.bool))
         self._load_arms(torch.ones(B, dtype=torch.bool))
         if seed is not None:
@@ -279,6 +280,20 @@ class DressingEnv(EnvBase):
                 self.scenes[b].build_arm(arm)
         self._load_arms(torch.ones(self.batch_size[0], dtype=torch.bool))
 
+    def set_start_positions(self, positions: torch.Tensor | None) -> None:
+        """From the next reset on, env b starts at gripper position ``positions[b]`` (torso
+        frame, yaw 0) instead of its scenario's draw, e.g. to replay a recorded trial; ``None``
+        gives the starts back to the scenario."""
+        if positions is not None:
+            positions = torch.as_tensor(positions, dtype=torch.float32, device=self.device)
+            if positions.shape != (self.batch_size[0], 3) or not positions.isfinite().all():
+                raise ValueError(
+                    f"start positions must be finite, shape ({self.batch_size[0]}, 3), "
+                    f"got {tuple(positions.shape)}"
+                )
+            positions = positions.clone()
+        self.start_positions = positions
+
     def _randomize_garments(self, mask: torch.Tensor) -> None:
         ranges = self.config.randomize_garment
         if not ranges or not mask.any():
@@ -360,7 +375,7 @@ class DressingEnv(EnvBase):
         self._randomize_garments(mask)
         self._load_arms(mask)
         for b in torch.nonzero(mask).flatten().tolist():
-            start = self._draw_start(b)
+            start = self._draw_start(b) if self.start_positions is None else self.start_positions[b]
             self._pos[b] = start
             self._x[:, b] = self._rest_shape[b] + start
             self.scenes[b].set_gripper_pose(start, 0.0)

@@ -1,0 +1,431 @@
+"""System identification with CMA-ES: fit the simulator's garment to recorded F/T (paper Sec. V).
+
+``hmpc sysid recipes/sysid.yaml`` reads recorded trials (`hmpc.sysid.replay`), replays them open
+loop in the simulator and lets CMA-ES (pycma) move the declared garment parameters
+(`hmpc.sysid.params`) in the unit cube until the simulated F/T matches the recording. Every
+generation is one batched simulation: env ``k * N + n`` replays trial ``n`` with candidate ``k``.
+
+Loss of a candidate: ``sum_c w_c * MSE_c`` over the recipe's channels (``force`` [N],
+``torque`` [N m]), the squared error averaged over trials, steps and axes. A candidate whose
+cloth diverges in any trial is given twice the generation's worst finite loss (counted in the
+log). The search starts at the replay garment (``env.garment``, the defaults).
+
+Outputs in ``out_dir``: ``log.jsonl`` (one record per generation), ``state.pkl`` (the CMA-ES
+state; rerunning the same command resumes from it, and a larger ``generations`` extends a finished
+run), ``fitted_env.yaml`` (``env: {garment: ...}``, a `DressingConfig` override for any recipe's
+``env:`` section), ``fit.json`` (parameters and F/T errors of the defaults and the fit, on the fit
+and the held-out trials; with the truth when the trials were recorded in simulation), plots and
+an offline wandb run under ``out_dir/wandb``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import time
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tensordict import TensorDict
+from tqdm.auto import tqdm
+
+from hmpc.config import UserError, load_recipe
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.garment import GarmentConfig
+from hmpc.eval.rollout import env_config
+from hmpc.sysid.params import ParameterSpace
+from hmpc.sysid.replay import (
+    CHANNELS,
+    channel_errors,
+    load_trials,
+    make_replay_env,
+    replay,
+    weighted_loss,
+)
+
+SYSID_KEYS = {
+    "out_dir",
+    "trials",
+    "heldout",
+    "generations",
+    "population",
+    "sigma0",
+    "seed",
+    "device",
+    "progress",
+    "weights",
+    "parameters",
+    "env",
+    "wandb",
+    "landscape_points",
+}
+# What a resumed run must share with the run that wrote the state.
+RUN_IDENTITY = ("trials", "population", "sigma0", "seed", "weights", "parameters", "env")
+WANDB_KEYS = {"mode", "project"}
+
+
+def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """The sysid recipe with its references resolved; :class:`UserError` on a mistake."""
+    cfg = load_recipe(cfg)
+    unknown = set(cfg) - SYSID_KEYS
+    if unknown:
+        raise UserError(
+            f"unknown sysid key(s) {sorted(unknown)}; expected some of {sorted(SYSID_KEYS)}"
+        )
+    missing = {"out_dir", "trials", "generations", "population", "parameters"} - set(cfg)
+    if missing:
+        raise UserError(f"sysid recipe is missing {sorted(missing)}")
+    for key, minimum in (("generations", 1), ("population", 2), ("landscape_points", 0)):
+        value = cfg.get(key, minimum)
+        if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
+            raise UserError(f"sysid.{key} must be an int >= {minimum}, got {value!r}")
+    sigma0 = cfg.get("sigma0", 0.2)
+    if not isinstance(sigma0, (int, float)) or not 0 < sigma0 <= 1:
+        raise UserError(f"sysid.sigma0 must lie in (0, 1] (the unit cube), got {sigma0!r}")
+    if not isinstance(cfg.get("seed", 1), int) or cfg.get("seed", 1) < 1:
+        raise UserError("sysid.seed must be an int >= 1 (pycma reads 0 as 'draw a seed')")
+    weights = cfg.get("weights", {"force": 1.0})
+    if not isinstance(weights, Mapping) or not weights:
+        raise UserError(f"sysid.weights must map channels {sorted(CHANNELS)} to weights")
+    for name, w in weights.items():
+        if name not in CHANNELS:
+            raise UserError(f"sysid.weights: unknown channel {name!r}; expected {sorted(CHANNELS)}")
+        if not isinstance(w, (int, float)) or w < 0:
+            raise UserError(f"sysid.weights.{name} must be a number >= 0, got {w!r}")
+    if not any(w > 0 for w in weights.values()):
+        raise UserError("sysid.weights: at least one channel needs a weight > 0")
+    unknown = set(cfg.get("wandb", {})) - WANDB_KEYS
+    if unknown:
+        raise UserError(f"sysid.wandb: unknown key(s) {sorted(unknown)}")
+    if cfg.get("wandb", {}).get("mode", "offline") not in ("offline", "online", "disabled"):
+        raise UserError("sysid.wandb.mode must be offline, online or disabled")
+    ParameterSpace.from_config(cfg["parameters"])
+    replay_config(cfg)
+    return cfg
+
+
+def replay_config(cfg: Mapping[str, Any]) -> DressingConfig:
+    """The recipe's ``env:`` as the replay's DressingConfig (its garment: the defaults)."""
+    config = env_config(dict(cfg.get("env", {})), "sysid.env")
+    if config.velocity_noise != 0:
+        raise UserError("sysid.env.velocity_noise must be 0: a replay is open loop")
+    if config.randomize_garment or config.randomize_participant or config.pose_jitter:
+        raise UserError("sysid.env: a replay draws nothing (no randomize_*, pose_jitter 0)")
+    return config
+
+
+class Replayer:
+    """Replays recorded trials for lists of garments; one env per batch size, kept."""
+
+    def __init__(self, config: DressingConfig, device: str = "cpu") -> None:
+        self.config, self.device = config, device
+        self._envs: dict[int, DressingEnv] = {}
+
+    def __call__(
+        self, garments: Sequence[GarmentConfig], trials: TensorDict
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        batch = len(garments) * trials.batch_size[0]
+        if batch not in self._envs:
+            self._envs[batch] = make_replay_env(self.config, batch, self.device)
+        return replay(self._envs[batch], garments, trials)
+
+    def score(
+        self, garments: Sequence[GarmentConfig], trials: TensorDict, weights: Mapping[str, float]
+    ) -> dict[str, Any]:
+        """Per garment: ``loss`` (G,), each channel's RMSE, ``diverged`` (G,) and the replays."""
+        simulated, diverged = self(garments, trials)
+        errors = channel_errors(simulated, trials["measurement"])
+        return {
+            "loss": weighted_loss(errors, weights),
+            **{f"{name}_rmse": e for name, e in errors.items()},
+            "diverged": diverged.any(1),
+            "simulated": simulated,
+        }
+
+
+def penalised(loss: torch.Tensor, diverged: torch.Tensor) -> list[float]:
+    """Losses for CMA-ES: a diverged candidate gets twice the worst finite loss (1e6 if none).
+
+    Example:
+        >>> penalised(torch.tensor([1.0, 3.0, 0.5]), torch.tensor([False, True, False]))
+        [1.0, 2.0, 0.5]
+    """
+    ok = ~diverged & torch.isfinite(loss)
+    worst = float(loss[ok].max()) if ok.any() else 5e5
+    return torch.where(ok, loss, torch.full_like(loss, 2 * worst)).tolist()
+
+
+def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
+    """Runs (or resumes) a fit; writes and returns ``fit.json``'s contents (module doc)."""
+    import cma
+
+    cfg = check_sysid_config(cfg)
+    out = Path(cfg["out_dir"])
+    out.mkdir(parents=True, exist_ok=True)
+    space = ParameterSpace.from_config(cfg["parameters"])
+    config = replay_config(cfg)
+    base = config.garment
+    weights = cfg.get("weights", {"force": 1.0})
+    trials = load_trials(cfg["trials"])
+    replayer = Replayer(config, cfg.get("device", "cpu"))
+    x0 = space.to_unit(space.values_of(base, base))
+    if ((x0 < 0) | (x0 > 1)).any():
+        bad = [n for n, x in zip(space.names, x0, strict=True) if not 0 <= x <= 1]
+        raise UserError(f"sysid.parameters {bad}: the default garment lies outside the bounds")
+
+    es, fresh = _load_state(out, cfg)
+    if es is None:
+        options = {
+            "bounds": [0.0, 1.0],
+            "popsize": cfg["population"],
+            "seed": cfg.get("seed", 1),
+            "verbose": -9,
+        }
+        es = cma.CMAEvolutionStrategy(x0.tolist(), float(cfg.get("sigma0", 0.2)), options)
+    log = _RunLog(out, cfg, fresh, es.countiter)
+    bar = tqdm(
+        total=cfg["generations"],
+        initial=es.countiter,
+        desc="sysid",
+        unit="gen",
+        disable=not cfg.get("progress", True),
+    )
+    try:
+        while es.countiter < cfg["generations"]:
+            t0 = time.perf_counter()
+            points = es.ask()
+            values = [space.to_values(u) for u in points]
+            scored = replayer.score([space.garment(base, v) for v in values], trials, weights)
+            losses = penalised(scored["loss"], scored["diverged"])
+            es.tell(points, losses)
+            best = space.to_values(es.result.xbest)
+            record = {
+                "generation": es.countiter,
+                "losses": losses,
+                "best": min(losses),
+                "mean": float(np.mean(losses)),
+                "best_ever": float(es.result.fbest),
+                "sigma": float(es.sigma),
+                "parameters": values,
+                "best_parameters": best,
+                "mean_parameters": space.to_values(np.clip(es.mean, 0, 1)),
+                "diverged": int(scored["diverged"].sum()),
+                **{f"{c}_rmse": scored[f"{c}_rmse"].tolist() for c in CHANNELS},
+                "wall_s": time.perf_counter() - t0,
+            }
+            log.write(record)
+            _save_state(out, cfg, es)
+            bar.update(1)
+            bar.set_postfix(best=f"{es.result.fbest:.4g}", sigma=f"{es.sigma:.3g}")
+    finally:
+        bar.close()
+        log.close()
+    return finish(out, cfg, space, es.result.xbest, replayer, trials)
+
+
+def finish(
+    out: Path,
+    cfg: Mapping[str, Any],
+    space: ParameterSpace,
+    best: Sequence[float],
+    replayer: Replayer,
+    trials: TensorDict,
+) -> dict[str, Any]:
+    """Writes ``fitted_env.yaml``, ``fit.json`` and the plots for the best point found."""
+    from hmpc.sysid import plots
+
+    base, weights = replayer.config.garment, cfg.get("weights", {"force": 1.0})
+    fitted = space.garment(base, space.to_values(best))
+    garments = {"default": base, "fitted": fitted}
+    truth = _recorded_garment(Path(cfg["trials"]))
+    if truth is not None:
+        garments["truth"] = truth
+    fragment = {"env": {"garment": {p.name: getattr(fitted, p.name) for p in space.parameters}}}
+    (out / "fitted_env.yaml").write_text(
+        "# hmpc sysid: fitted garment, a DressingConfig override for a recipe's env: section\n"
+        + yaml.safe_dump(fragment, sort_keys=False)
+    )
+    report: dict[str, Any] = {
+        "parameters": {name: space.values_of(g, base) for name, g in garments.items()},
+        "fitted_env": fragment["env"],
+        "generations": _generations(out),
+    }
+    sets = {"fit": trials}
+    if cfg.get("heldout"):
+        sets["heldout"] = load_trials(cfg["heldout"])
+    replays = {}
+    for set_name, set_trials in sets.items():
+        scored = replayer.score(list(garments.values()), set_trials, weights)
+        replays[set_name] = scored["simulated"]
+        report[set_name] = {
+            name: {
+                "loss": float(scored["loss"][i]),
+                **{f"{c}_rmse": float(scored[f"{c}_rmse"][i]) for c in CHANNELS},
+                "diverged": bool(scored["diverged"][i]),
+            }
+            for i, name in enumerate(garments)
+        }
+    if truth is not None:
+        report["recovery"] = recovery(report, space, sets)
+        points = cfg.get("landscape_points", 0)
+        if points:
+            report["landscape"] = landscape(space, truth, base, points, replayer, trials, weights)
+            plots.plot_landscape(report["landscape"], report["parameters"], out / "landscape.png")
+    plots.plot_losses(_read_log(out / "log.jsonl"), out / "loss_vs_generation.png")
+    for set_name, simulated in replays.items():
+        plots.plot_ft(
+            sets[set_name]["measurement"],
+            dict(zip(garments, simulated, strict=True)),
+            out / f"ft_{set_name}.png",
+            title=f"{set_name} trials: recorded vs simulated F/T",
+        )
+    (out / "fit.json").write_text(json.dumps(report, indent=1))
+    return report
+
+
+def recovery(
+    report: Mapping[str, Any], space: ParameterSpace, sets: Mapping[str, TensorDict]
+) -> dict[str, Any]:
+    """Relative parameter errors of the fit against the truth, and the held-out RMSE ratios
+    fitted / truth (1.0: as good as the simulator with the hidden parameters)."""
+    fit, truth = report["parameters"]["fitted"], report["parameters"]["truth"]
+    out: dict[str, Any] = {
+        "relative_error": {n: abs(fit[n] - truth[n]) / abs(truth[n]) for n in space.names}
+    }
+    scored_on = "heldout" if "heldout" in sets else "fit"
+    out["rmse_ratio_set"] = scored_on
+    out["rmse_ratio"] = {
+        c: report[scored_on]["fitted"][f"{c}_rmse"] / report[scored_on]["truth"][f"{c}_rmse"]
+        for c in CHANNELS
+    }
+    return out
+
+
+def landscape(
+    space: ParameterSpace,
+    truth: GarmentConfig,
+    base: GarmentConfig,
+    points: int,
+    replayer: Replayer,
+    trials: TensorDict,
+    weights: Mapping[str, float],
+) -> dict[str, Any]:
+    """For each parameter, the loss at ``points`` values across its bounds (unit-cube grid),
+    the others at the truth: a flat curve means F/T cannot identify that parameter."""
+    at_truth = space.values_of(truth, base)
+    out = {}
+    for i, p in enumerate(space.parameters):
+        grid = np.linspace(0.0, 1.0, points)
+        values = []
+        for u in grid:
+            unit = space.to_unit(at_truth)
+            unit[i] = u
+            values.append(space.to_values(unit))
+        scored = replayer.score([space.garment(base, v) for v in values], trials, weights)
+        out[p.name] = {
+            "values": [v[p.name] for v in values],
+            "loss": penalised(scored["loss"], scored["diverged"]),
+            "truth": at_truth[p.name],
+        }
+    return out
+
+
+def _recorded_garment(trials_dir: Path) -> GarmentConfig | None:
+    """The hidden garment of simulated recordings (``record.json``), None for a robot's."""
+    path = trials_dir / "record.json"
+    if not path.is_file():
+        return None
+    return GarmentConfig(**json.loads(path.read_text())["garment"])
+
+
+def _identity(cfg: Mapping[str, Any]) -> str:
+    return json.dumps({k: cfg.get(k) for k in RUN_IDENTITY}, sort_keys=True, default=str)
+
+
+def _save_state(out: Path, cfg: Mapping[str, Any], es: Any) -> None:
+    """The CMA-ES state with numpy's global generator (pycma samples from it), atomically."""
+    tmp = out / "state.pkl.tmp"
+    state = {"es": es, "numpy_random": np.random.get_state(), "identity": _identity(cfg)}
+    tmp.write_bytes(pickle.dumps(state))
+    os.replace(tmp, out / "state.pkl")
+
+
+def _load_state(out: Path, cfg: Mapping[str, Any]) -> tuple[Any, bool]:
+    """(es, fresh): the saved CMA-ES of this recipe's run, or (None, True) for a new run."""
+    path = out / "state.pkl"
+    if not path.is_file():
+        return None, True
+    try:
+        state = pickle.loads(path.read_bytes())
+    except Exception as err:  # a truncated or foreign pickle
+        raise UserError(f"{path} is corrupt ({err!r}); delete it to start over") from err
+    if state["identity"] != _identity(cfg):
+        raise UserError(
+            f"{out} holds a sysid run of another recipe (one of {list(RUN_IDENTITY)} differs); "
+            "choose another out_dir or delete it"
+        )
+    np.random.set_state(state["numpy_random"])
+    return state["es"], False
+
+
+def _read_log(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def _generations(out: Path) -> int:
+    return len(_read_log(out / "log.jsonl"))
+
+
+class _RunLog:
+    """Per-generation records to ``log.jsonl`` and a wandb run (offline by default).
+
+    On resume, records past the saved state (written before a crash) are dropped, and the wandb
+    run of ``wandb_id.txt`` continues.
+    """
+
+    def __init__(self, out: Path, cfg: Mapping[str, Any], fresh: bool, done: int) -> None:
+        self.path = out / "log.jsonl"
+        kept = [] if fresh else [r for r in _read_log(self.path) if r["generation"] <= done]
+        self.path.write_text("".join(json.dumps(r) + "\n" for r in kept))
+        self.run = None
+        wandb_cfg = {"mode": "offline", "project": "hmpc-sysid", **cfg.get("wandb", {})}
+        if wandb_cfg["mode"] != "disabled":
+            import wandb
+
+            id_path = out / "wandb_id.txt"
+            if fresh or not id_path.is_file():
+                id_path.write_text(uuid.uuid4().hex[:8])
+            (out / "wandb").mkdir(exist_ok=True)
+            self.run = wandb.init(
+                project=wandb_cfg["project"],
+                mode=wandb_cfg["mode"],
+                dir=str(out),
+                id=id_path.read_text().strip(),
+                resume="allow",
+                config=dict(cfg),
+                settings=wandb.Settings(silent=True),
+            )
+
+    def write(self, record: dict[str, Any]) -> None:
+        with self.path.open("a") as f:
+            f.write(json.dumps(record) + "\n")
+        if self.run is not None:
+            scalars = {k: record[k] for k in ("best", "mean", "best_ever", "sigma", "diverged")}
+            scalars.update({f"best/{k}": v for k, v in record["best_parameters"].items()})
+            self.run.log(scalars, step=record["generation"])
+
+    def close(self) -> None:
+        if self.run is not None:
+            self.run.finish()
+            self.run = None
+
+
+__all__ = ["Replayer", "check_sysid_config", "penalised", "run_sysid"]

@@ -1,0 +1,86 @@
+"""Figures of a system identification run (matplotlib, Agg): F/T traces, losses, landscapes."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import torch  # noqa: E402
+
+from hmpc import keys  # noqa: E402
+
+STYLES = {"default": ":", "fitted": "-", "truth": "--"}
+
+
+def plot_ft(
+    recorded: torch.Tensor, simulated: Mapping[str, torch.Tensor], path: Path, title: str
+) -> None:
+    """One row per trial: force x/y/z and |torque|, recorded (grey) vs each simulated garment
+    (``simulated[name]`` (N, T, 13))."""
+    n, t = recorded.shape[:2]
+    time = torch.arange(t) * keys.CONTROL_DT
+    fig, axes = plt.subplots(n, 4, figsize=(14, 2.4 * n), squeeze=False, sharex=True)
+    labels = ("F_x [N]", "F_y [N]", "F_z [N]", "|T| [N m]")
+
+    def channels(m: torch.Tensor) -> list[torch.Tensor]:
+        force = m[..., keys.FORCE]
+        return [force[..., 0], force[..., 1], force[..., 2], m[..., keys.TORQUE].norm(dim=-1)]
+
+    for i in range(n):
+        for j, rec in enumerate(channels(recorded[i])):
+            ax = axes[i, j]
+            ax.plot(time, rec, color="0.6", lw=2.5, label="recorded")
+            for name, sim in simulated.items():
+                ax.plot(time, channels(sim[i])[j], STYLES.get(name, "-"), lw=1.2, label=name)
+            ax.set_ylabel(labels[j]) if i == 0 else None
+            if i == n - 1:
+                ax.set_xlabel("time [s]")
+        axes[i, 0].set_title(f"trial {i}", loc="left", fontsize=9)
+    axes[0, -1].legend(fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_losses(log: Sequence[Mapping[str, Any]], path: Path) -> None:
+    """Best, mean and best-so-far loss per generation (log scale)."""
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    if log:
+        gens = [r["generation"] for r in log]
+        ax.semilogy(gens, [r["mean"] for r in log], label="generation mean")
+        ax.semilogy(gens, [r["best"] for r in log], label="generation best")
+        ax.semilogy(gens, [r["best_ever"] for r in log], "k", label="best so far")
+        ax.legend()
+    ax.set_xlabel("generation")
+    ax.set_ylabel("loss (weighted F/T MSE)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_landscape(
+    landscape: Mapping[str, Mapping[str, Any]],
+    parameters: Mapping[str, Mapping[str, float]],
+    path: Path,
+) -> None:
+    """Loss against each parameter with the others at the truth; truth and fit marked."""
+    names = list(landscape)
+    fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.2), squeeze=False)
+    for ax, name in zip(axes[0], names, strict=True):
+        curve = landscape[name]
+        ax.plot(curve["values"], curve["loss"], "o-", ms=3)
+        ax.axvline(curve["truth"], color="k", ls="--", lw=1, label="truth")
+        ax.axvline(parameters["fitted"][name], color="C3", lw=1, label="fitted")
+        ax.set_yscale("log")
+        ax.set_xlabel(name)
+    axes[0, 0].set_ylabel("loss")
+    axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)

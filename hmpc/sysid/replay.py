@@ -1,0 +1,169 @@
+"""Recorded trials, their open-loop replay in the simulator, and the F/T error of a replay.
+
+A recorded-trials directory has the collection layout (`hmpc.data.dataset`): ``chunk_*/``
+memory-mapped TensorDicts of batch ``(n,)`` with ``measurement`` (n, T, 13), ``action``
+(n, T, 4) and ``valid`` (n,); ``force_map`` and the other entries are optional here (a robot
+has no force map). ``measurement[:, 0]`` is the first reading after the tare, its position the
+gripper's start; ``action[:, t]`` follows ``measurement[:, t]``.
+
+:func:`replay` runs every (garment, trial) pair in ONE batched env: env ``g * N + n`` wears
+garment ``g`` and replays trial ``n`` from its recorded start, open loop, with no velocity noise.
+
+Example:
+    >>> import torch
+    >>> from tensordict import TensorDict
+    >>> from hmpc import keys
+    >>> trials = TensorDict({keys.MEASUREMENT: torch.zeros(1, 20, 13),
+    ...                      keys.ACTION: torch.zeros(1, 20, 4)}, batch_size=[1])
+    >>> trials[keys.MEASUREMENT][..., keys.FORCE] = 1.0
+    >>> sim = torch.zeros(2, 1, 20, 13)
+    >>> sim[1, ..., keys.FORCE] = 1.0
+    >>> channel_errors(sim, trials[keys.MEASUREMENT])["force"].tolist()
+    [1.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict
+
+from hmpc import keys
+from hmpc.config import UserError
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.garment import GarmentConfig
+
+CHANNELS = {"force": keys.FORCE, "torque": keys.TORQUE}  # the F/T channels a fit may weigh
+START_YAW_TOLERANCE = 1e-6  # rad: the env starts every trial at yaw 0
+
+
+def load_trials(path: str | Path) -> TensorDict:
+    """The valid recorded trials of a directory (module doc): measurement and action."""
+    path = Path(path)
+    chunks = sorted(p for p in path.glob("chunk_*") if p.is_dir())
+    if not chunks:
+        raise UserError(f"no recorded trials at {path}: no chunk_*/ directories")
+    parts = []
+    for chunk in chunks:
+        try:
+            td = TensorDict.load_memmap(chunk)
+        except Exception as err:  # tensordict raises KeyError/OSError/RuntimeError here
+            raise UserError(f"{chunk}: not a memory-mapped TensorDict ({err!r})") from err
+        for key in (keys.MEASUREMENT, keys.ACTION, keys.VALID):
+            if key not in td.keys():
+                raise UserError(f"{chunk} has no {key!r} entry")
+        n = td.batch_size[0]
+        valid = td[keys.VALID].reshape(n)
+        parts.append(
+            TensorDict(
+                {k: td[k][valid].clone() for k in (keys.MEASUREMENT, keys.ACTION)},
+                batch_size=[int(valid.sum())],
+            )
+        )
+    lengths = {p[keys.MEASUREMENT].shape[1] for p in parts}
+    if len(lengths) != 1:
+        raise UserError(f"{path}: chunks have different trial lengths {sorted(lengths)}")
+    trials = torch.cat(parts, 0)
+    check_trials(trials, str(path))
+    return trials
+
+
+def check_trials(trials: TensorDict, where: str) -> None:
+    """:class:`UserError` naming the first problem with recorded trials (module doc)."""
+    if trials.batch_size[0] == 0:
+        raise UserError(f"{where}: no valid trial")
+    meas, action = trials[keys.MEASUREMENT], trials[keys.ACTION]
+    n, t = meas.shape[:2]
+    if meas.shape != (n, t, keys.MEAS_DIM) or action.shape != (n, t, keys.ACTION_DIM):
+        raise UserError(
+            f"{where}: measurement must be (N, T, {keys.MEAS_DIM}) and action "
+            f"(N, T, {keys.ACTION_DIM}), got {tuple(meas.shape)} and {tuple(action.shape)}"
+        )
+    if t < 2:
+        raise UserError(f"{where}: trials need at least 2 steps, got {t}")
+    if not (torch.isfinite(meas).all() and torch.isfinite(action).all()):
+        raise UserError(f"{where}: NaN/inf in a valid trial's measurement or action")
+    if meas[:, 0, keys.YAW].abs().max() > START_YAW_TOLERANCE:
+        raise UserError(f"{where}: every trial must start at yaw 0 (the env's start)")
+
+
+def make_replay_env(config: DressingConfig, batch: int, device: str = "cpu") -> DressingEnv:
+    """The env a replay steps: ``config`` without velocity noise (open loop means the same
+    gripper path for every garment)."""
+    return DressingEnv(dataclasses.replace(config, velocity_noise=0.0), batch, device=device)
+
+
+def replay(
+    env: DressingEnv, garments: Sequence[GarmentConfig], trials: TensorDict
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Replays every trial with every garment: measurements (G, N, T, 13) and sim_error (G, N).
+
+    ``env`` must have batch ``G * N``; its participant is every trial's arm. The rows repeat
+    the recorded layout: row 0 is the reset reading, row t + 1 the result of ``action[:, t]``.
+    """
+    n_g, (n, t) = len(garments), trials[keys.MEASUREMENT].shape[:2]
+    batch = n_g * n
+    if env.batch_size[0] != batch:
+        raise ValueError(f"replay of {n_g} garments x {n} trials needs batch {batch}")
+    if env.config.velocity_noise != 0:
+        raise ValueError("replay needs an env without velocity noise (make_replay_env)")
+    env.set_garments([g for g in garments for _ in range(n)])
+    starts = trials[keys.MEASUREMENT][:, 0, keys.POS].repeat(n_g, 1)
+    out, _, error = run_open_loop(env, starts, trials[keys.ACTION].repeat(n_g, 1, 1))
+    return out.reshape(n_g, n, t, -1), error.reshape(n_g, n)
+
+
+def run_open_loop(
+    env: DressingEnv, starts: torch.Tensor, actions: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Env b starts at ``starts[b]`` (B, 3) and applies ``actions[b, t]`` (B, T, 4) after its
+    reading t; returns measurement (B, T, 13), force_map (B, T, 37) and sim_error (B,), on CPU.
+
+    Nothing ends a trial early (a safety stop or a divergence is only recorded)."""
+    batch, t = actions.shape[:2]
+    dev = env.device
+    meas = torch.empty(batch, t, keys.MEAS_DIM, device=dev)
+    fmap = torch.empty(batch, t, keys.N_TAXELS, device=dev)
+    error = torch.zeros(batch, dtype=torch.bool, device=dev)
+    env.set_start_positions(starts)
+    try:
+        with torch.no_grad():
+            td = env.reset()
+            meas[:, 0], fmap[:, 0] = td[keys.MEASUREMENT], td[keys.FORCE_MAP]
+            for step in range(t - 1):
+                td = env.step(td.set(keys.ACTION, actions[:, step].to(dev)))["next"]
+                meas[:, step + 1], fmap[:, step + 1] = td[keys.MEASUREMENT], td[keys.FORCE_MAP]
+                error |= td[keys.SIM_ERROR][:, 0]
+    finally:
+        env.set_start_positions(None)
+    return meas.cpu(), fmap.cpu(), error.cpu()
+
+
+def channel_errors(simulated: torch.Tensor, recorded: torch.Tensor) -> dict[str, torch.Tensor]:
+    """Per channel, the (G,) RMSE over trials, steps and axes of (G, N, T, 13) replays
+    against the (N, T, 13) recording."""
+    out = {}
+    for name, sl in CHANNELS.items():
+        diff = simulated[..., sl] - recorded[None, ..., sl]
+        out[name] = diff.pow(2).flatten(1).mean(1).sqrt()
+    return out
+
+
+def weighted_loss(errors: Mapping[str, torch.Tensor], weights: Mapping[str, float]) -> torch.Tensor:
+    """(G,) loss: the weighted sum of the channels' mean squared errors."""
+    return sum(w * errors[name].pow(2) for name, w in weights.items())
+
+
+__all__ = [
+    "CHANNELS",
+    "channel_errors",
+    "check_trials",
+    "load_trials",
+    "make_replay_env",
+    "replay",
+    "run_open_loop",
+    "weighted_loss",
+]

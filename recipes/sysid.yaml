@@ -1,0 +1,26 @@
+# System identification with CMA-ES (paper Sec. V): fit the simulator's garment so that the
+# simulated F/T of recorded trials, replayed open loop, matches the recording.
+# `hmpc sysid recipes/sysid.yaml`; rerunning resumes (a larger `generations` extends a run).
+out_dir: outputs/sysid
+trials: data/sysid/fit        # recorded trials (docs/sysid.md): hmpc sysid-record / sysid-convert
+heldout: data/sysid/heldout   # scored before and after the fit, never fitted (null: none)
+generations: 30
+population: 8                 # candidates per generation; one batch of population x trials envs
+sigma0: 0.2                   # initial CMA-ES step in the unit cube of the parameters
+seed: 1                       # pycma's (>= 1)
+device: cpu
+progress: true
+weights: {force: 1.0, torque: 100.0}   # per channel, on the MSE in N^2 and (N m)^2
+# GarmentConfig material fields (envs/dressing/garment.py MATERIAL_FIELDS): bounds, scale
+# (linear | log) and mode (absolute: the field's value | factor: times env.garment's).
+parameters:
+  friction: {low: 0.2, high: 1.2, scale: linear, mode: absolute}
+  stretch_stiffness: {low: 0.2, high: 5.0, scale: log, mode: factor}
+  damping: {low: 0.25, high: 8.0, scale: log, mode: factor}
+  areal_density: {low: 0.5, high: 2.0, scale: log, mode: factor}
+landscape_points: 8           # with simulated recordings: loss along each parameter at the truth
+env:                          # the replay's DressingConfig; its garment is the starting point
+  scenario: catch             # only its done flags; every trial starts where it was recorded
+  velocity_noise: 0.0         # open loop: the recorded actions exactly
+  force_limit: 1000.0
+wandb: {mode: offline, project: hmpc-sysid}   # the run lands in out_dir/wandb

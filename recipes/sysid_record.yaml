@@ -1,0 +1,28 @@
+# Simulated recordings with a hidden garment, for the recovery proof of system identification:
+# `hmpc sysid-record recipes/sysid_record.yaml` writes out_dir/<set>/ (recorded-trials layout,
+# docs/sysid.md) and out_dir/<set>/record.json (the hidden garment). Then `hmpc sysid`.
+out_dir: data/sysid
+seed: 0
+device: cpu
+ft_noise: {force: 0.02, torque: 0.002}   # N, N m: std of white F/T sensor noise on the recording
+env:                      # the "robot": hmpc.envs.DressingConfig fields, velocity noise kept
+  scenario: catch         # the env's own starts are not used (each trial names its start)
+  force_limit: 1000.0     # nothing stops a recording early
+  garment:                # hidden: friction 0.6, stretch x0.5, damping x2, areal density x1.3
+    friction: 0.6
+    stretch_stiffness: 10000.0
+    damping: 2.0
+    areal_density: 0.156
+candidates: {from: recipes/mpc.yaml}     # direction names for the segments below
+# A trial: a start (a scenario's start or [x, y, z]) and segments [action, seconds], an action
+# a candidate direction (at candidates.speed, no yaw) or [vx, vy, vz, d_yaw]. Every trial of a
+# set lasts as long. Contact excites the parameters: caught at the fist (stretch), drawn up and
+# over it (friction), draped over the forearm and pulled along it (friction, areal density).
+sets:
+  fit:
+    - {start: catch, segments: [[[0.15, 0.0, 0.0, 0.0], 2.0]]}
+    - {start: catch, segments: [[[0.15, 0.0, 0.0, 0.0], 1.2], [forward_up, 0.8]]}
+    - {start: full_arm, segments: [[down, 0.8], [forward, 1.2]]}
+  heldout:
+    - {start: catch, segments: [[forward_down, 0.6], [[0.15, 0.0, 0.0, 0.0], 1.4]]}
+    - {start: full_arm, segments: [[down, 0.6], [[0.12, 0.0, -0.03, 0.0], 1.4]]}
