@@ -14,15 +14,17 @@ env:                      # the "robot": hmpc.envs.DressingConfig fields, veloci
     damping: 2.0
     areal_density: 0.156
 candidates: {from: recipes/mpc.yaml}     # direction names for the segments below
-# A trial: a start (a scenario's start or [x, y, z]) and segments [action, seconds], an action
-# a candidate direction (at candidates.speed, no yaw) or [vx, vy, vz, d_yaw]. Every trial of a
-# set lasts as long. Contact excites the parameters: caught at the fist (stretch), drawn up and
-# over it (friction), draped over the forearm and pulled along it (friction, areal density).
+# A trial: a start (a scenario's start or [x, y, z]), an optional offset [m] added to it, and
+# segments [action, seconds], an action a candidate direction (at candidates.speed, no yaw) or
+# [vx, vy, vz, d_yaw]. Every trial of a set lasts as long. Contact excites the parameters:
+# caught at the fist (stretch), drawn up and over it (friction), draped over the forearm and
+# dragged along it (friction, areal density). The approach runs at 0.2 m/s so that a short
+# trial reaches the arm; a closer start would hang the sleeve on the arm (it diverges).
 sets:
   fit:
-    - {start: catch, segments: [[[0.15, 0.0, 0.0, 0.0], 2.0]]}
-    - {start: catch, segments: [[[0.15, 0.0, 0.0, 0.0], 1.2], [forward_up, 0.8]]}
-    - {start: full_arm, segments: [[down, 0.8], [forward, 1.2]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.15, 0.0, 0.0, 0.0], 0.6]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [forward_up, 0.6]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.1, 0.0, -0.1, 0.0], 0.8]]}
   heldout:
-    - {start: catch, segments: [[forward_down, 0.6], [[0.15, 0.0, 0.0, 0.0], 1.4]]}
-    - {start: full_arm, segments: [[down, 0.6], [[0.12, 0.0, -0.03, 0.0], 1.4]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, 0.0, 0.03, 0.0], 0.8]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.08, 0.0], 0.8]]}

@@ -34,7 +34,7 @@ from hmpc.mpc.candidates import CandidateSet
 from hmpc.sysid.replay import run_open_loop
 
 RECORD_KEYS = {"out_dir", "seed", "device", "ft_noise", "env", "candidates", "sets"}
-TRIAL_KEYS = {"start", "segments"}
+TRIAL_KEYS = {"start", "segments"}  # and optionally "offset"
 
 
 def scripted_actions(
@@ -90,8 +90,12 @@ def check_record_config(cfg: dict[str, Any]) -> dict[str, Any]:
         if not isinstance(trials, list) or not trials:
             raise UserError(f"sysid-record.sets.{name} must be a non-empty list of trials")
         for trial in trials:
-            if not isinstance(trial, Mapping) or set(trial) != TRIAL_KEYS:
-                raise UserError(f"sysid-record.sets.{name}: a trial is {{start, segments}}")
+            if not isinstance(trial, Mapping) or not TRIAL_KEYS <= set(trial) <= TRIAL_KEYS | {
+                "offset"
+            }:
+                raise UserError(
+                    f"sysid-record.sets.{name}: a trial is {{start, segments[, offset]}}"
+                )
     for channel in cfg.get("ft_noise", {}):
         if channel not in ("force", "torque"):
             raise UserError(f"sysid-record.ft_noise: unknown channel {channel!r}")
@@ -114,7 +118,12 @@ def record(cfg: dict[str, Any]) -> dict[str, Any]:
         if len({len(a) for a in actions}) != 1:
             raise UserError(f"sysid-record.sets.{name}: every trial must last as long")
         env = DressingEnv(config, len(trials), device=cfg.get("device", "cpu"), seed=cfg["seed"])
-        starts = torch.stack([_start(env, b, t["start"], generator) for b, t in enumerate(trials)])
+        starts = torch.stack(
+            [
+                _start(env, b, t["start"], generator) + torch.tensor(t.get("offset", [0.0] * 3))
+                for b, t in enumerate(trials)
+            ]
+        )
         meas, fmap, error = run_open_loop(env, starts, torch.stack(actions))
         for channel, std in cfg.get("ft_noise", {}).items():
             sl = keys.CHANNEL_GROUPS[channel]

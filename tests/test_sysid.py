@@ -1,0 +1,340 @@
+"""System identification: parameter space, recipes, converter, replay, the CMA-ES loop, resume."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import yaml
+
+from hmpc import keys
+from hmpc.cli import main
+from hmpc.config import UserError, load_recipe
+from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.garment import GarmentConfig
+from hmpc.sysid import fit as fit_module
+from hmpc.sysid.convert import COLUMNS, convert_log, read_log, resample
+from hmpc.sysid.params import Parameter, ParameterSpace
+from hmpc.sysid.record import record, scripted_actions
+from hmpc.sysid.replay import load_trials, make_replay_env, replay
+
+ROOT = Path(__file__).parents[1]
+SPACE = {
+    "friction": {"low": 0.2, "high": 1.2, "scale": "linear", "mode": "absolute"},
+    "stretch_stiffness": {"low": 0.2, "high": 5.0, "scale": "log", "mode": "factor"},
+}
+
+
+# --- parameters ------------------------------------------------------------------------------
+def test_scales_map_the_unit_cube_onto_the_bounds():
+    lin, log = Parameter("friction", 0.2, 1.2), Parameter("damping", 0.5, 8.0, "log", "factor")
+    assert lin.to_value(0.0) == pytest.approx(0.2) and lin.to_value(1.0) == pytest.approx(1.2)
+    assert log.to_value(0.5) == pytest.approx(2.0)  # the geometric midpoint
+    assert log.to_value(-1.0) == pytest.approx(0.5) and log.to_value(3.0) == pytest.approx(8.0)
+    for u in (0.0, 0.3, 1.0):
+        assert lin.to_unit(lin.to_value(u)) == pytest.approx(u)
+        assert log.to_unit(log.to_value(u)) == pytest.approx(u)
+
+
+def test_factor_and_absolute_modes_set_garment_fields():
+    space = ParameterSpace.from_config(SPACE)
+    base = GarmentConfig()
+    garment = space.garment(base, {"friction": 0.5, "stretch_stiffness": 0.5})
+    assert garment.friction == 0.5
+    assert garment.stretch_stiffness == pytest.approx(0.5 * base.stretch_stiffness)
+    assert garment.damping == base.damping  # not fitted: untouched
+    values = space.values_of(garment, base)
+    assert values == pytest.approx({"friction": 0.5, "stretch_stiffness": 0.5})
+
+
+@pytest.mark.parametrize(
+    ("spec", "message"),
+    [
+        ({"n_rings": {"low": 1, "high": 2}}, "not a garment material field"),
+        ({"friction": {"low": 0.2, "high": 1.0, "scale": "cubic"}}, "scale must be one of"),
+        ({"friction": {"low": 0.2, "high": 1.0, "mode": "offset"}}, "mode must be one of"),
+        ({"damping": {"low": 0.0, "high": 1.0, "scale": "log"}}, "log scale needs low > 0"),
+        ({"friction": {"low": 1.0, "high": 0.5}}, "low < high"),
+        ({"friction": {"low": 0.1}}, "needs low and high"),
+        ({"friction": {"low": 0.1, "high": 1.0, "step": 2}}, "unknown key"),
+        ({}, "at least one parameter"),
+    ],
+)
+def test_bad_parameters_name_the_problem(spec, message):
+    with pytest.raises(UserError, match=message):
+        ParameterSpace.from_config(spec)
+
+
+# --- recipes ---------------------------------------------------------------------------------
+def _recipe(tmp_path: Path, **changes) -> dict:
+    recipe = load_recipe(ROOT / "recipes" / "sysid.yaml")
+    recipe.update(out_dir=str(tmp_path / "out"), progress=False, wandb={"mode": "disabled"})
+    recipe.update(changes)
+    return recipe
+
+
+def test_shipped_recipes_are_valid(monkeypatch):
+    monkeypatch.chdir(ROOT)
+    fit_module.check_sysid_config(load_recipe("recipes/sysid.yaml"))
+    from hmpc.sysid.record import check_record_config
+
+    check_record_config(load_recipe("recipes/sysid_record.yaml"))
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"populations": 8}, "unknown sysid key"),
+        ({"population": 1}, "population must be an int >= 2"),
+        ({"seed": 0}, "seed must be an int >= 1"),
+        ({"sigma0": 2.0}, "sigma0 must lie in"),
+        ({"weights": {"position": 1.0}}, "unknown channel 'position'"),
+        ({"weights": {"force": 0.0}}, "at least one channel"),
+        ({"env": {"velocity_noise": 0.001}}, "velocity_noise must be 0"),
+        ({"env": {"velocity_noise": 0.0, "pose_jitter": 0.01}}, "draws nothing"),
+        ({"wandb": {"mode": "cloud"}}, "wandb.mode"),
+    ],
+)
+def test_bad_sysid_recipe_names_the_problem(tmp_path, changes, message):
+    with pytest.raises(UserError, match=message):
+        fit_module.check_sysid_config(_recipe(tmp_path, **changes))
+
+
+def test_cli_reports_a_recipe_mistake_in_one_line(tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(ROOT)
+    assert main(["sysid", "recipes/sysid.yaml", "--set", "population=1"]) == 2
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "population" in err
+    assert main(["sysid-convert", str(tmp_path / "nope.csv"), "--out", str(tmp_path)]) == 2
+    assert "log not found" in capsys.readouterr().err
+
+
+def test_scripted_actions_check_segments():
+    dirs = {"forward": [1.0, 0.0, 0.0]}
+    actions = scripted_actions([["forward", 0.4], [[0.0, 0.0, 0.1, 0.0], 0.2]], dirs, 0.1)
+    assert actions.shape == (60, 4) and actions[0, 0] == pytest.approx(0.1)
+    with pytest.raises(UserError, match="multiple of"):
+        scripted_actions([["forward", 0.25]], dirs, 0.1)
+    with pytest.raises(UserError, match="unknown direction"):
+        scripted_actions([["sideways", 0.2]], dirs, 0.1)
+
+
+# --- converter -------------------------------------------------------------------------------
+def _robot_log(rate: float = 500.0, seconds: float = 0.8, trials: int = 2) -> dict:
+    """A log at ``rate`` Hz of known smooth signals and piecewise-constant commands."""
+    rows: dict[str, list] = {c: [] for c in (*COLUMNS, "trial")}
+    for trial in range(trials):
+        t = np.arange(0.0, seconds, 1.0 / rate)
+        command = np.where(t < 0.4, 0.1, 0.05)
+        signals = {
+            "time": 100.0 + t,
+            "x": 0.1 * t,
+            "y": 0.01 * trial + 0 * t,
+            "z": -0.02 * t,
+            "yaw": 0.05 * t,
+            "vx": command,
+            "vy": 0 * t,
+            "vz": -0.02 + 0 * t,
+            "yaw_rate": 0.05 + 0 * t,
+            "fx": 3.0 * t + trial,
+            "fy": np.sin(t),
+            "fz": -t,
+            "tx": 0.1 * t,
+            "ty": 0 * t,
+            "tz": 0.2 * t,
+            "trial": trial + 0 * t,
+        }
+        for c, v in signals.items():
+            rows[c].extend(v.tolist())
+    return {c: np.array(v) for c, v in rows.items()}
+
+
+def test_converter_resamples_a_csv_log_to_100_hz(tmp_path):
+    log = _robot_log()
+    path = tmp_path / "robot.csv"
+    with path.open("w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(log)
+        writer.writerows(zip(*log.values(), strict=True))
+    summary = convert_log(path, tmp_path / "trials")
+    trials = load_trials(tmp_path / "trials")
+    assert summary["trials"] == 2 and summary["steps"] == 60  # 0.8 s -> 79 ticks -> 60
+    meas, action = trials[keys.MEASUREMENT], trials[keys.ACTION]
+    tick = torch.arange(60) * keys.CONTROL_DT
+    torch.testing.assert_close(meas[1, :, 0], 0.1 * tick, atol=1e-5, rtol=0)
+    torch.testing.assert_close(meas[1, :, 7], 3.0 * tick + 1, atol=1e-4, rtol=0)
+    torch.testing.assert_close(meas[0, :, keys.YAW][:, 0], 0.05 * tick, atol=1e-5, rtol=0)
+    # commands are held, not interpolated: the step at 0.4 s stays sharp
+    assert action[0, 39, 0] == pytest.approx(0.1) and action[0, 40, 0] == pytest.approx(0.05)
+    torch.testing.assert_close(meas[..., keys.VEL], action[..., :3])
+    assert action[0, 0, 3] == pytest.approx(0.05 * keys.CONTROL_DT)
+    with pytest.raises(UserError, match="already holds"):
+        convert_log(path, tmp_path / "trials")
+
+
+def test_converter_reads_npz_and_rejects_bad_logs(tmp_path):
+    log = _robot_log(trials=1)
+    np.savez(tmp_path / "robot.npz", **log)
+    assert read_log(tmp_path / "robot.npz").keys() == log.keys()
+    del log["fz"]
+    np.savez(tmp_path / "bad.npz", **log)
+    with pytest.raises(UserError, match=r"missing column\(s\) \['fz'\]"):
+        read_log(tmp_path / "bad.npz")
+    turned = _robot_log(trials=1)
+    turned["yaw"] = turned["yaw"] + 0.5
+    with pytest.raises(UserError, match="starts at yaw"):
+        resample(turned)
+
+
+# --- the env's start hook and the replay -----------------------------------------------------
+def test_start_positions_override_the_scenario_start():
+    env = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=2)
+    td = env.reset()
+    drawn, seam = td[keys.MEASUREMENT][:, keys.POS].clone(), td[keys.SEAM_POSITION].clone()
+    starts = drawn + torch.tensor([[0.0, 0.02, 0.0], [-0.03, 0.0, 0.01]])
+    env.set_start_positions(starts)
+    td = env.reset()
+    torch.testing.assert_close(td[keys.MEASUREMENT][:, keys.POS], starts)
+    torch.testing.assert_close(td[keys.SEAM_POSITION] - starts, seam - drawn)  # sleeve moved too
+    env.set_start_positions(None)
+    torch.testing.assert_close(env.reset()[keys.MEASUREMENT][:, keys.POS], drawn)
+    with pytest.raises(ValueError, match="shape"):
+        env.set_start_positions(torch.zeros(3, 3))
+
+
+def _record_small(tmp_path: Path, garment: dict, noise: float = 0.0) -> Path:
+    recipe = {
+        "out_dir": str(tmp_path / "data"),
+        "seed": 0,
+        "ft_noise": {},
+        "env": {"scenario": "catch", "velocity_noise": noise, "garment": garment},
+        "candidates": {"from": str(ROOT / "recipes" / "mpc.yaml")},
+        "sets": {"fit": [{"start": "catch", "segments": [[[0.2, 0.0, 0.05, 0.0], 0.4]]}]},
+    }
+    record(recipe)
+    return tmp_path / "data" / "fit"
+
+
+def test_replay_reproduces_a_noise_free_recording_and_tells_garments_apart(tmp_path):
+    hidden = {"areal_density": 0.24, "damping": 4.0}
+    trials = load_trials(_record_small(tmp_path, hidden))
+    env = make_replay_env(DressingConfig(scenario="catch"), batch=2)
+    garments = [GarmentConfig(**hidden), GarmentConfig()]
+    simulated, diverged = replay(env, garments, trials)
+    assert simulated.shape == (2, 1, 40, 13) and not diverged.any()
+    recorded = trials[keys.MEASUREMENT][0]
+    torch.testing.assert_close(simulated[0, 0], recorded, atol=1e-5, rtol=0)
+    difference = (simulated[1, 0, :, keys.FORCE] - recorded[:, keys.FORCE]).abs().max()
+    assert difference > 1e-3  # the other garment's F/T differs
+
+
+# --- the CMA-ES loop, with a cheap stand-in for the simulator ----------------------------------
+class QuadraticReplayer:
+    """Scores garments by their squared distance to a target friction and stiffness."""
+
+    def __init__(self, config: DressingConfig, device: str = "cpu") -> None:
+        self.config = config
+
+    def score(self, garments, trials, weights):
+        f = torch.tensor([g.friction for g in garments], dtype=torch.float64)
+        s = torch.tensor([math.log(g.stretch_stiffness / 1e4) for g in garments])
+        loss = (f - 0.6) ** 2 + s**2
+        n, t = trials[keys.MEASUREMENT].shape[:2]
+        return {
+            "loss": loss,
+            "force_rmse": loss.sqrt() + 1e-3,
+            "torque_rmse": loss.sqrt() + 1e-3,
+            "diverged": torch.zeros(len(garments), dtype=torch.bool),
+            "simulated": torch.zeros(len(garments), n, t, keys.MEAS_DIM),
+        }
+
+
+@pytest.fixture()
+def quadratic(tmp_path, monkeypatch):
+    monkeypatch.setattr(fit_module, "Replayer", QuadraticReplayer)
+    path = tmp_path / "trials"
+    convert_log_dict(_robot_log(trials=1), path)
+    (path / "record.json").write_text(
+        json.dumps({"garment": {"friction": 0.6, "stretch_stiffness": 1e4}})
+    )
+    return path
+
+
+def convert_log_dict(log: dict, out: Path) -> None:
+    resample(log).memmap(out / "chunk_00000")
+
+
+def _small_recipe(tmp_path: Path, trials: Path, out: str, generations: int) -> dict:
+    return _recipe(
+        tmp_path,
+        out_dir=str(tmp_path / out),
+        trials=str(trials),
+        heldout=None,
+        generations=generations,
+        population=6,
+        parameters=SPACE,
+        landscape_points=3,
+    )
+
+
+def test_cma_es_finds_the_minimum_and_writes_its_outputs(tmp_path, quadratic):
+    report = fit_module.run_sysid(_small_recipe(tmp_path, quadratic, "run", 25))
+    out = tmp_path / "run"
+    log = [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+    assert [r["generation"] for r in log] == list(range(1, 26))
+    assert log[-1]["best_ever"] < log[0]["best"]
+    assert len(log[0]["losses"]) == 6 and set(log[0]["parameters"][0]) == set(SPACE)
+    assert report["recovery"]["relative_error"]["friction"] < 0.05
+    assert report["recovery"]["relative_error"]["stretch_stiffness"] < 0.05
+    fragment = yaml.safe_load((out / "fitted_env.yaml").read_text())
+    config = DressingConfig.from_dict(fragment["env"])  # loadable as an env override
+    assert config.garment.friction == pytest.approx(report["parameters"]["fitted"]["friction"])
+    assert len(report["landscape"]["friction"]["loss"]) == 3
+    for name in ("loss_vs_generation.png", "ft_fit.png", "landscape.png", "state.pkl"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_an_interrupted_fit_resumes_where_it_stopped(tmp_path, quadratic):
+    fit_module.run_sysid(_small_recipe(tmp_path, quadratic, "straight", 6))
+    fit_module.run_sysid(_small_recipe(tmp_path, quadratic, "resumed", 3))
+    with (tmp_path / "resumed" / "log.jsonl").open("a") as f:  # a crash after the log line
+        f.write(json.dumps({"generation": 4, "losses": []}) + "\n")
+    fit_module.run_sysid(_small_recipe(tmp_path, quadratic, "resumed", 6))
+
+    def losses(run: str) -> list:
+        text = (tmp_path / run / "log.jsonl").read_text()
+        return [json.loads(line)["losses"] for line in text.splitlines()]
+
+    assert losses("resumed") == losses("straight")
+    other = _small_recipe(tmp_path, quadratic, "resumed", 6) | {"sigma0": 0.3}
+    with pytest.raises(UserError, match="another recipe"):
+        fit_module.run_sysid(other)
+
+
+@pytest.mark.slow
+def test_sysid_recovers_friction_from_contact(tmp_path):
+    """A small real budget: friction alone, hidden at 0.5, from two contact trials."""
+    recipe_path = ROOT / "recipes" / "sysid_record.yaml"
+    rec = load_recipe(recipe_path)
+    rec["out_dir"] = str(tmp_path / "data")
+    rec["candidates"] = {"from": str(ROOT / "recipes" / "mpc.yaml")}
+    rec["sets"] = {"fit": rec["sets"]["fit"][1:3]}
+    rec["env"]["garment"] = {"friction": 0.5}
+    record(rec)
+    recipe = _recipe(
+        tmp_path,
+        trials=str(tmp_path / "data" / "fit"),
+        heldout=None,
+        generations=8,
+        population=6,
+        parameters={"friction": SPACE["friction"]},
+        landscape_points=0,
+    )
+    report = fit_module.run_sysid(recipe)
+    assert report["fit"]["fitted"]["loss"] < report["fit"]["default"]["loss"]
+    assert report["recovery"]["relative_error"]["friction"] < 0.1
