@@ -5,8 +5,10 @@ out_dir: data/sysid
 seed: 0
 device: cpu
 ft_noise: {force: 0.02, torque: 0.002}   # N, N m: std of white F/T sensor noise on the recording
-env:                      # the "robot": hmpc.envs.DressingConfig fields, velocity noise kept
+env:                      # the "robot": hmpc.envs.DressingConfig fields
   scenario: catch         # the env's own starts are not used (each trial names its start)
+  velocity_noise: 0.0     # the path exactly as commanded: the sensor noise is the only noise
+                          # (with the default 0.0008 m/s the cloth's contacts change, docs/sysid.md)
   force_limit: 1000.0     # nothing stops a recording early
   garment:                # hidden: friction 0.6, stretch x0.5, damping x2, areal density x1.3
     friction: 0.6

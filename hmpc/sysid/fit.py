@@ -276,7 +276,12 @@ def finish(
         points = cfg.get("landscape_points", 0)
         if points:
             report["landscape"] = landscape(space, truth, base, points, replayer, trials, weights)
-            plots.plot_landscape(report["landscape"], report["parameters"], out / "landscape.png")
+            plots.plot_landscape(
+                report["landscape"],
+                report["parameters"],
+                out / "landscape.png",
+                truth_loss=report["fit"]["truth"]["loss"],
+            )
     plots.plot_losses(_read_log(out / "log.jsonl"), out / "loss_vs_generation.png")
     for set_name, simulated in replays.items():
         plots.plot_ft(

@@ -68,8 +68,10 @@ def plot_landscape(
     landscape: Mapping[str, Mapping[str, Any]],
     parameters: Mapping[str, Mapping[str, float]],
     path: Path,
+    truth_loss: float | None = None,
 ) -> None:
-    """Loss against each parameter with the others at the truth; truth and fit marked."""
+    """Loss against each parameter with the others at the truth; truth and fit marked (a star:
+    the loss at the truth itself, ``truth_loss``)."""
     names = list(landscape)
     fig, axes = plt.subplots(1, len(names), figsize=(3.6 * len(names), 3.2), squeeze=False)
     for ax, name in zip(axes[0], names, strict=True):
@@ -77,6 +79,8 @@ def plot_landscape(
         ax.plot(curve["values"], curve["loss"], "o-", ms=3)
         ax.axvline(curve["truth"], color="k", ls="--", lw=1, label="truth")
         ax.axvline(parameters["fitted"][name], color="C3", lw=1, label="fitted")
+        if truth_loss is not None:
+            ax.plot([curve["truth"]], [truth_loss], "k*", ms=9, label="loss at the truth")
         ax.set_yscale("log")
         ax.set_xlabel(name)
     axes[0, 0].set_ylabel("loss")
