@@ -12,6 +12,7 @@ value) and an unknown key is an error.
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
     hmpc render --scenario full_arm --controller mpc [--participant 3] --out outputs/render
     hmpc select [recipes/select.yaml]   # rank (F, G) pairs by closed loop on validation arms
+    hmpc sysid recipes/sysid.yaml | sysid-record recipes/sysid_record.yaml | sysid-convert LOG
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
 answered with one line on stderr naming the file or key, and exit status 2.
@@ -92,6 +93,13 @@ def _run(argv: list[str] | None) -> int:
     rd.add_argument("--participant", type=int, help="index into the evaluation participants")
     rd.add_argument("--out", help="output folder")
     rd.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    for name, default in (("sysid", "recipes/sysid.yaml"), ("sysid-record", None)):
+        p = sub.add_parser(name, help="system identification (docs/sysid.md)")
+        p.add_argument("recipe", nargs="?" if default else None, default=default)
+        p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    sc = sub.add_parser("sysid-convert", help="a robot log (CSV/NPZ) to recorded trials")
+    sc.add_argument("log", help="CSV or NPZ with the columns of docs/sysid.md")
+    sc.add_argument("--out", required=True, help="recorded-trials directory to write")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -163,6 +171,15 @@ def _run(argv: list[str] | None) -> int:
 
         report = select_models(load_recipe(args.recipe, parse_overrides(args.set)))
         print(report["markdown"])
+    elif args.command.startswith("sysid"):
+        from hmpc.sysid import convert, fit, record
+
+        if args.command == "sysid-convert":
+            print(json.dumps(convert.convert_log(args.log, args.out), indent=1))
+        else:
+            run = fit.run_sysid if args.command == "sysid" else record.record
+            report = run(load_recipe(args.recipe, parse_overrides(args.set)))
+            print(json.dumps(report.get("recovery", report), indent=1))
     elif args.command == "demo":
         from hmpc.eval.demo import run_demo
 

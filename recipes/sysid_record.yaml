@@ -1,0 +1,32 @@
+# Simulated recordings with a hidden garment, for the recovery proof of system identification:
+# `hmpc sysid-record recipes/sysid_record.yaml` writes out_dir/<set>/ (recorded-trials layout,
+# docs/sysid.md) and out_dir/<set>/record.json (the hidden garment). Then `hmpc sysid`.
+out_dir: data/sysid
+seed: 0
+device: cpu
+ft_noise: {force: 0.02, torque: 0.002}   # N, N m: std of white F/T sensor noise on the recording
+env:                      # the "robot": hmpc.envs.DressingConfig fields
+  scenario: catch         # the env's own starts are not used (each trial names its start)
+  velocity_noise: 0.0     # the path exactly as commanded: the sensor noise is the only noise
+                          # (with the default 0.0008 m/s the cloth's contacts change, docs/sysid.md)
+  force_limit: 1000.0     # nothing stops a recording early
+  garment:                # hidden: friction 0.6, stretch x0.5, damping x2, areal density x1.3
+    friction: 0.6
+    stretch_stiffness: 10000.0
+    damping: 2.0
+    areal_density: 0.156
+candidates: {from: recipes/mpc.yaml}     # direction names for the segments below
+# A trial: a start (a scenario's start or [x, y, z]), an optional offset [m] added to it, and
+# segments [action, seconds], an action a candidate direction (at candidates.speed, no yaw) or
+# [vx, vy, vz, d_yaw]. Every trial of a set lasts as long. Contact excites the parameters:
+# caught at the fist (stretch), drawn up and over it (friction), draped over the forearm and
+# dragged along it (friction, areal density). The approach runs at 0.2 m/s so that a short
+# trial reaches the arm; a closer start would hang the sleeve on the arm (it diverges).
+sets:
+  fit:
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.15, 0.0, 0.0, 0.0], 0.6]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [forward_up, 0.6]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.1, 0.0, -0.1, 0.0], 0.8]]}
+  heldout:
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, 0.0, 0.03, 0.0], 0.8]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.08, 0.0], 0.8]]}
