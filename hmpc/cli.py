@@ -8,7 +8,8 @@ value) and an unknown key is an error.
     hmpc evaluate --estimator E.pt --predictor P.pt --dataset data/dressing --out outputs/metrics
     hmpc evaluate --predictor P.pt --dataset data/dressing --split val   # model selection
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
-    hmpc demo [recipes/demo.yaml]
+    hmpc demo [recipes/demo.yaml]   # a short table1
+    hmpc table1 [recipes/table1.yaml] [--set trials=2]   # Table I: participants x horizons
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
@@ -41,6 +42,7 @@ def _run(argv: list[str] | None) -> int:
         ("collect", "recipes/collect.yaml"),
         ("train", None),
         ("demo", "recipes/demo.yaml"),
+        ("table1", "recipes/table1.yaml"),
     ):
         p = sub.add_parser(name)
         p.add_argument("recipe", nargs="?" if default else None, default=default)
@@ -126,10 +128,10 @@ def _run(argv: list[str] | None) -> int:
         for scenario in ("catch", "full_arm"):
             print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
         print(f"rows: {args.out}")
-    elif args.command == "demo":
-        from hmpc.eval.demo import run_demo
+    elif args.command in ("demo", "table1"):  # the demo is a short Table I
+        from hmpc.eval.table1 import run_table1
 
-        run_demo(load_recipe(args.recipe, parse_overrides(args.set)))
+        run_table1(load_recipe(args.recipe, parse_overrides(args.set)))
     return 0
 
 

@@ -1,15 +1,27 @@
-# The main job (`make demo` / `hmpc demo`): the learned controller on the default arm.
-mpc: recipes/mpc.yaml          # cost, candidates, planner, safety monitor
-checkpoints:                   # the shipped pair (README: how it was trained)
+# The main job (`make demo` / `hmpc demo`): a short Table I (hmpc/eval/table1.py, keys as in
+# recipes/table1.yaml) on the 10 evaluation participants, the learned MPC at the paper's three
+# horizons and the straight line, one trial per cell, within 5 minutes on 2 CPU cores.
+mpc: recipes/mpc.yaml
+checkpoints:
   estimator: checkpoints/estimator.pt
   predictor: checkpoints/predictor.pt
+participants:
+  file: recipes/participants.yaml
+  list: evaluation
+  count: null
 scenarios: [full_arm, catch]
-horizons: [1, 5, 20]           # env steps: 0.01, 0.05, 0.2 s
-oracle: false                  # true adds the oracle row (28 clones of the true simulator per
-                               # decision: ~8x the demo's simulation, past make demo's 5 minutes)
-trials: 2                      # per scenario and controller
-max_steps: 1500                # 15 s
+trials: 1
+pose_jitter: 0.01
+rows:
+  mpc: [1, 5, 20]
+  oracle: []                   # [20] adds the oracle (28 simulator clones per decision: ~8x)
+  cem: []
+  mppi: []
+  straight_line: true
+max_steps: 800                 # 8 s: time for the catch to reach the elbow, not for a full
+                               # dressing to reach the shoulder (README: Table I)
+batch_size: 40                 # one chunk per scenario
 seed: 0
 out_dir: outputs/demo
 progress: true
-env: {}                        # hmpc.envs.DressingConfig overrides
+env: {}

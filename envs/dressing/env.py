@@ -48,7 +48,9 @@ class DressingConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)
     participant: Anthropometry = field(default_factory=Anthropometry)
     randomize_participant: bool = False  # draw a new arm at each reset
-    pose_jitter: float = 0.0  # m, uniform jitter of the fist position at each reset
+    # m: each reset moves the fist by a uniform draw in +-pose_jitter per axis (without
+    # randomize_participant: around the listed arm, whose start pose is kept)
+    pose_jitter: float = 0.0
     velocity_noise: float = 0.0008  # m/s, uniform per component per step (PR2 compliance)
     force_limit: float = 10.0  # N, safety stop on the tared gripper force
     max_steps: int = 1500  # truncation (15 s)
@@ -174,6 +176,7 @@ class DressingEnv(EnvBase):
         self._generator = torch.Generator().manual_seed(0 if seed is None else seed)
         B, V, dev = batch_size, self.mesh.n_vertices, self.device
         self.participants = [self.config.participant] * B
+        self._listed = list(self.participants)  # set_participants' arms, before any jitter
         self.scenes = [DressingScene(self.config.participant) for _ in range(B)]
         self._grasp_local = self.mesh.rest_positions[self.mesh.grasp].to(dev, torch.float32)
         self._rim = self.mesh.rim.to(dev)
@@ -267,12 +270,14 @@ class DressingEnv(EnvBase):
 
     def set_participants(self, participants: list[Anthropometry]) -> None:
         """Gives env b the arm ``participants[b]`` (rebuilt in its SAPIEN scene) from the next
-        reset on; with ``randomize_participant`` set, resets draw new arms over these."""
+        reset on; with ``randomize_participant`` set, resets draw new arms over these, with
+        ``pose_jitter`` alone they move each listed arm's fist (its start pose stays)."""
         if len(participants) != self.batch_size[0]:
             raise ValueError(
                 f"set_participants needs one participant per env ({self.batch_size[0]}), "
                 f"got {len(participants)}"
             )
+        self._listed = list(participants)
         for b, arm in enumerate(participants):
             if arm != self.participants[b]:
                 self.participants[b] = arm
@@ -325,17 +330,22 @@ class DressingEnv(EnvBase):
             else:
                 u = torch.rand(3, generator=self._generator, dtype=torch.float64)
                 jitter = tuple(cfg.pose_jitter * (2 * float(x) - 1) for x in u)
-                arm = dataclasses.replace(cfg.participant, fist_center=jitter)
+                listed = self._listed[b]
+                fist = tuple(c + j for c, j in zip(listed.fist_center, jitter, strict=True))
+                arm = dataclasses.replace(listed, fist_center=fist)
             self.participants[b] = arm
             self.scenes[b].build_arm(arm)
 
     def _draw_start(self, b: int, tries: int = 50) -> torch.Tensor:
         """A start pose for env b; starts of a ``clear_of_arm`` scenario whose hanging sleeve
-        would touch the arm are redrawn (the others are used as they are)."""
+        would touch the arm are redrawn (the others are used as they are). Without
+        ``randomize_participant`` the start is set for the listed arm (a jittered fist moves
+        relative to it, as a participant's does to a robot aligned to their nominal pose)."""
+        arm = self.participants[b] if self.config.randomize_participant else self._listed[b]
         for _ in range(tries):
-            start = self.scenario.start_position(
-                self.participants[b], float(self.rim_drop[b]), self._generator
-            ).to(self.device, torch.float32)
+            start = self.scenario.start_position(arm, float(self.rim_drop[b]), self._generator).to(
+                self.device, torch.float32
+            )
             if not self.scenario.clear_of_arm:
                 return start
             one = Colliders(

@@ -105,7 +105,9 @@ class RowGroups(TensorDictModuleBase):
     """Consecutive groups of ``rows`` envs, each driven by its own policy (table rows).
 
     The state entries of every policy are kept for every env (a union of their specs); each
-    policy reads and writes only its rows.
+    policy reads and writes only its rows. An entry whose last dim differs between policies
+    (``candidate_cost``: 28 costs for the fixed set, 1 for CEM) is kept at the largest size;
+    each policy sees its own size, and the rest is NaN.
     """
 
     def __init__(self, policies: Sequence[TensorDictModuleBase], rows: int) -> None:
@@ -114,14 +116,25 @@ class RowGroups(TensorDictModuleBase):
         self.rows = rows
         self.in_keys = sorted({k for p in policies for k in p.in_keys}, key=str)
         self.out_keys = sorted({k for p in policies for k in p.out_keys}, key=str)
+        self._spec = Composite()
+        self._sizes: list[dict] = []  # per policy: its state entries' last dims
+        for policy in policies:
+            state_spec = getattr(policy, "state_spec", None)
+            spec = state_spec() if state_spec is not None else Composite()
+            sizes = {k: leaf.shape for k, leaf in spec.items(True, True)}
+            for key, shape in sizes.items():
+                known = self._spec.get(key, None)
+                if known is None:
+                    self._spec[key] = spec[key]
+                elif known.shape != shape:
+                    if not shape or known.shape[:-1] != shape[:-1]:
+                        raise ValueError(f"state entry {key!r}: shapes {known.shape}, {shape}")
+                    if known.shape[-1] < shape[-1]:
+                        self._spec[key] = spec[key]
+            self._sizes.append(sizes)
 
     def make_tensordict_primer(self) -> TensorDictPrimer:
-        spec = Composite()
-        for policy in self.policies:
-            state_spec = getattr(policy, "state_spec", None)
-            if state_spec is not None:
-                spec.update(state_spec())
-        return TensorDictPrimer(spec, expand_specs=True)
+        return TensorDictPrimer(self._spec.clone(), expand_specs=True)
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         if tensordict.batch_size[0] != self.rows * len(self.policies):
@@ -132,6 +145,10 @@ class RowGroups(TensorDictModuleBase):
         outputs = []
         for i, policy in enumerate(self.policies):
             rows = tensordict[i * self.rows : (i + 1) * self.rows].clone(recurse=False)
+            for key, shape in self._sizes[i].items():
+                value = rows.get(key, None)
+                if value is not None and value.shape[1:] != shape:
+                    rows.set(key, value[..., : shape[-1]])
             outputs.append(policy(rows))
         for key in self.out_keys:
             root = key[1:] if isinstance(key, tuple) and key[0] == "next" else key
@@ -140,10 +157,21 @@ class RowGroups(TensorDictModuleBase):
                 out.get(root, None) if p is None else p
                 for p, out in zip(parts, outputs, strict=True)
             ]
+            tensors = [p for p in parts if isinstance(p, torch.Tensor) and p.ndim > 1]
+            size = max((p.shape[-1] for p in tensors), default=None)
+            parts = [self._widen(p, size) if any(p is t for t in tensors) else p for p in parts]
             present = next(p for p in parts if p is not None)
             parts = [torch.zeros_like(present) if p is None else p for p in parts]
             tensordict.set(key, torch.cat(parts))
         return tensordict
+
+    @staticmethod
+    def _widen(value: torch.Tensor, size: int) -> torch.Tensor:
+        """``value`` padded along its last dim to ``size`` (NaN; floats only)."""
+        if value.shape[-1] == size:
+            return value
+        pad = torch.full((*value.shape[:-1], size - value.shape[-1]), torch.nan, dtype=value.dtype)
+        return torch.cat([value, pad.to(value.device)], -1)
 
 
 __all__ = ["RowGroups", "episode_summary", "make_env", "run_episodes"]

@@ -1,0 +1,346 @@
+"""Table I of the paper in simulation: controllers x participants x scenarios x trials.
+
+Every cell of the paper's protocol is a batch of envs: for each scenario, each row of the table
+(learned MPC at a horizon, the oracle, CEM, MPPI, the straight line) drives ``trials`` envs per
+participant, all rows side by side in one batched env (:class:`~hmpc.eval.rollout.RowGroups`).
+``batch_size`` caps the envs simulated together: the (row, trial) grid is then cut into chunks,
+each run, saved to ``out_dir/chunks/`` and skipped by a rerun (the unit of resumption). Trials
+differ by the env's velocity noise and a per-trial jitter of the participant's fist
+(``pose_jitter``; the start pose stays that of the listed arm).
+
+Outputs (:mod:`hmpc.eval.table1_report`): ``table1.md`` (success beside the paper's, forces,
+stops, spread across participants, the issue's targets), ``results.json`` (one row per trial)
+and the paths and force plots.
+
+    hmpc table1 recipes/table1.yaml [--set trials=2]
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from hmpc import keys
+from hmpc.config import UserError
+from hmpc.envs.dressing.anthropometry import Anthropometry
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
+from hmpc.eval.scenario_check import load_participants
+from hmpc.mpc.oracle import OraclePolicy
+from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
+from hmpc.mpc.scripted import StraightLinePolicy
+
+TABLE1_KEYS = {
+    "mpc",
+    "checkpoints",
+    "participants",
+    "scenarios",
+    "trials",
+    "pose_jitter",
+    "rows",
+    "max_steps",
+    "batch_size",
+    "seed",
+    "out_dir",
+    "progress",
+    "env",
+}
+PARTICIPANT_KEYS = {"file", "list", "count"}
+# Row kinds with horizons (env steps), and their labels in the table.
+HORIZON_ROWS = {"mpc": "MPC", "oracle": "oracle", "cem": "CEM", "mppi": "MPPI"}
+ROW_KEYS = {*HORIZON_ROWS, "straight_line"}
+SCENARIOS = ("full_arm", "catch")
+FLAGS = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
+CHUNK_DIR = "chunks"
+
+
+@dataclass(frozen=True)
+class RowSpec:
+    """One row of the table: a controller kind and, for a planner, its horizon in env steps."""
+
+    kind: str
+    horizon_steps: int | None = None
+
+    @property
+    def name(self) -> str:
+        if self.horizon_steps is None:
+            return "straight line"
+        return f"{HORIZON_ROWS[self.kind]} {self.horizon_steps * keys.CONTROL_DT:.2f} s"
+
+
+def _positive_int(value: Any, where: str) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise UserError(f"{where} must be an int >= 1, got {value!r}")
+    return value
+
+
+def table_rows(rows: dict[str, Any]) -> list[RowSpec]:
+    """The rows named by a recipe's ``rows`` section, in table order.
+
+    Example:
+        >>> [r.name for r in table_rows({"mpc": [1, 20], "oracle": [20], "straight_line": True})]
+        ['MPC 0.01 s', 'MPC 0.20 s', 'oracle 0.20 s', 'straight line']
+    """
+    if not isinstance(rows, dict):
+        raise UserError(f"table1.rows must be a mapping of {sorted(ROW_KEYS)}, got {rows!r}")
+    unknown = set(rows) - ROW_KEYS
+    if unknown:
+        raise UserError(
+            f"table1.rows: unknown row kind(s) {sorted(unknown)}; use {sorted(ROW_KEYS)}"
+        )
+    out = []
+    for kind in HORIZON_ROWS:
+        horizons = rows.get(kind) or []
+        if not isinstance(horizons, list):
+            raise UserError(f"table1.rows.{kind} must be a list of horizons, got {horizons!r}")
+        if len(set(horizons)) != len(horizons):
+            raise UserError(f"table1.rows.{kind} lists a horizon twice: {horizons}")
+        for h in horizons:
+            out.append(RowSpec(kind, _positive_int(h, f"table1.rows.{kind} horizon (env steps)")))
+    if not isinstance(rows.get("straight_line", False), bool):
+        raise UserError("table1.rows.straight_line must be true or false")
+    if rows.get("straight_line", False):
+        out.append(RowSpec("straight_line"))
+    if not out:
+        raise UserError("table1.rows names no controller")
+    return out
+
+
+def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
+    """The recipe with its checks done (unknown or missing keys, bad values: ``UserError``)."""
+    unknown = set(recipe) - TABLE1_KEYS
+    if unknown:
+        raise UserError(f"unknown table1 key(s) {sorted(unknown)}; expected {sorted(TABLE1_KEYS)}")
+    missing = TABLE1_KEYS - set(recipe)
+    if missing:
+        raise UserError(f"table1 recipe is missing {sorted(missing)}")
+    table_rows(recipe["rows"])
+    for key in ("trials", "max_steps", "batch_size"):
+        _positive_int(recipe[key], f"table1.{key}")
+    scenarios = recipe["scenarios"]
+    if not scenarios or any(s not in SCENARIOS for s in scenarios):
+        raise UserError(
+            f"table1.scenarios must be a non-empty list of {SCENARIOS}, got {scenarios}"
+        )
+    jitter = recipe["pose_jitter"]
+    if isinstance(jitter, bool) or not isinstance(jitter, (int, float)) or not 0 <= jitter < 0.05:
+        raise UserError(f"table1.pose_jitter must be a length in [0, 0.05) m, got {jitter!r}")
+    env = recipe["env"] or {}
+    for key in ("scenario", "pose_jitter", "randomize_participant", "participant"):
+        if key in env:
+            raise UserError(
+                f"table1.env.{key} is set by table1 itself (scenarios, pose_jitter, "
+                "participants); remove it from env"
+            )
+    part = recipe["participants"]
+    if not isinstance(part, dict) or set(part) != PARTICIPANT_KEYS:
+        raise UserError(
+            f"table1.participants needs exactly {sorted(PARTICIPANT_KEYS)}, got {part!r}"
+        )
+    if part["count"] is not None:
+        _positive_int(part["count"], "table1.participants.count")
+    return recipe
+
+
+def participants_of(recipe: dict[str, Any]) -> list[Anthropometry]:
+    """The recipe's participant list (the first ``count`` arms if ``count`` is set)."""
+    part = recipe["participants"]
+    arms = load_participants(part["file"], part["list"])
+    if part["count"] is not None:
+        if part["count"] > len(arms):
+            raise UserError(
+                f"table1.participants.count is {part['count']}, but {part['file']}:"
+                f"{part['list']} has {len(arms)} arms"
+            )
+        arms = arms[: part["count"]]
+    return arms
+
+
+def chunk_layout(n_rows: int, n_slots: int, batch_size: int) -> list[tuple[range, range]]:
+    """Cuts the (row, trial slot) grid into chunks of at most ``batch_size`` envs, each a block
+    of rows x slots (every row of a chunk drives the same slots).
+
+    Example:
+        >>> [(list(r), list(s)) for r, s in chunk_layout(3, 4, 6)]
+        [([0, 1, 2], [0, 1]), ([0, 1, 2], [2, 3])]
+        >>> [(list(r), list(s)) for r, s in chunk_layout(3, 2, 2)]
+        [([0, 1], [0]), ([0, 1], [1]), ([2], [0]), ([2], [1])]
+    """
+    rows_per = min(n_rows, batch_size)
+    slots_per = batch_size // rows_per
+    return [
+        (range(r, min(r + rows_per, n_rows)), range(s, min(s + slots_per, n_slots)))
+        for r in range(0, n_rows, rows_per)
+        for s in range(0, n_slots, slots_per)
+    ]
+
+
+def _file_digest(path: str) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
+
+
+def _fingerprint(recipe: dict[str, Any], mpc: dict[str, Any], arms: list[Anthropometry]) -> dict:
+    """What a chunk's numbers depend on: a chunk saved under another fingerprint is stale."""
+    fields = ("trials", "pose_jitter", "rows", "max_steps", "batch_size", "seed", "env")
+    return {
+        **{k: recipe[k] for k in fields},
+        "mpc": mpc,
+        "checkpoints": {k: _file_digest(v) for k, v in recipe["checkpoints"].items()},
+        "participants": [a.as_dict() for a in arms],
+    }
+
+
+def _policy(row: RowSpec, mpc: dict[str, Any], model, env, rows: slice):
+    """The controller of one row, driving envs ``rows`` of ``env`` (the oracle needs them)."""
+    if row.kind == "straight_line":
+        return StraightLinePolicy.from_recipe(mpc)
+    r = copy.deepcopy(mpc)
+    r["horizon_steps"] = row.horizon_steps
+    if row.kind == "oracle":
+        return OraclePolicy.from_recipe(r, env, rows)
+    r["planner"] = {"mpc": mpc["planner"], "cem": "cem", "mppi": "mppi"}[row.kind]
+    return HapticMPCPolicy.from_recipe(r, model)
+
+
+def run_chunk(
+    scenario: str,
+    seed: int,
+    rows: list[RowSpec],
+    slots: list[tuple[int, int]],
+    arms: list[Anthropometry],
+    recipe: dict[str, Any],
+    mpc: dict[str, Any],
+    model,
+    progress: str | None = None,
+) -> dict[str, Any]:
+    """One batched env: every row of ``rows`` drives one env per (participant, trial) slot.
+
+    Returns the per-trial rows and, per trial, the gripper path ``pos`` (n, T, 3) and ``force``
+    |F| (n, T), NaN after the step that ended the trial.
+    """
+    m = len(slots)
+    config = env_config(
+        {"scenario": scenario, "pose_jitter": float(recipe["pose_jitter"]), **recipe["env"]},
+        "table1.env",
+    )
+    env = make_env(config, batch_size=m * len(rows), seed=seed)
+    env.base_env.set_participants([arms[p] for _ in rows for p, _ in slots])
+    policies = [
+        _policy(row, mpc, model, env.base_env, slice(i * m, (i + 1) * m))
+        for i, row in enumerate(rows)
+    ]
+    policy = RowGroups(policies, rows=m)
+    env.append_transform(policy.make_tensordict_primer())
+    rollout = run_episodes(env, policy, int(recipe["max_steps"]), progress=progress)
+    final = episode_summary(rollout, FLAGS)
+    live = final["live"]  # (B, T)
+    nxt = rollout["next"]
+    meas = nxt[keys.MEASUREMENT]
+    pos = torch.where(live[..., None], meas[..., keys.POS], torch.nan)
+    force = torch.where(live, torch.linalg.vector_norm(meas[..., keys.FORCE], dim=-1), torch.nan)
+    peak = torch.nan_to_num(force, nan=0.0).amax(-1)
+    ended = nxt["terminated"][..., 0].any(-1)
+    trials = []
+    for b in range(m * len(rows)):
+        row, (p, t) = rows[b // m], slots[b % m]
+        nominal = torch.tensor(arms[p].fist_center)
+        offset = torch.tensor(env.base_env.participants[b].fist_center) - nominal
+        trials.append(
+            {
+                "scenario": scenario,
+                "controller": row.name,
+                "kind": row.kind,
+                "horizon_s": None
+                if row.horizon_steps is None
+                else row.horizon_steps * keys.CONTROL_DT,
+                "participant": p,
+                "trial": t,
+                "success": bool(final[keys.SUCCESS][b]),
+                "peak_force_N": float(peak[b]),
+                "safety_stop": bool(final[keys.SAFETY_STOP][b]),
+                "sim_error": bool(final[keys.SIM_ERROR][b]),
+                "gripper_collision": bool(final[GRIPPER_COLLISION][b]),
+                "out_of_reach": bool(final[OUT_OF_REACH][b]),
+                "timed_out": not bool(ended[b]),
+                "duration_s": float(final["steps"][b]) * keys.CONTROL_DT,
+                "final_position": [
+                    round(float(v), 4) for v in meas[b, final["steps"][b] - 1, keys.POS]
+                ],
+                "fist_offset_m": [round(float(v), 4) for v in offset],
+            }
+        )
+    return {"trials": trials, "pos": pos.float(), "force": force.float()}
+
+
+def _save(path: Path, data: dict[str, Any]) -> None:
+    tmp = path.with_name(f".tmp_{path.name}")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+
+
+def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
+    """Runs (or resumes) every chunk of the recipe and writes the report; returns it."""
+    from hmpc.eval.table1_report import write_report
+
+    recipe = check_table1_recipe(recipe)
+    torch.set_num_threads(1)
+    t0 = time.perf_counter()
+    rows = table_rows(recipe["rows"])
+    mpc = mpc_recipe(recipe["mpc"])
+    arms = participants_of(recipe)
+    model = load_model(recipe["checkpoints"])
+    out_dir = Path(recipe["out_dir"])
+    chunk_dir = out_dir / CHUNK_DIR
+    chunk_dir.mkdir(parents=True, exist_ok=True)
+    fingerprint = _fingerprint(recipe, mpc, arms)
+    slots = [(p, t) for p in range(len(arms)) for t in range(int(recipe["trials"]))]
+    layout = chunk_layout(len(rows), len(slots), int(recipe["batch_size"]))
+    jobs = [(s, i, c) for s in recipe["scenarios"] for i, c in enumerate(layout)]
+    done, ran = [], 0
+    bar = tqdm(total=len(jobs), desc="table1 chunks", disable=not recipe["progress"])
+    for scenario, i, (row_ids, slot_ids) in jobs:
+        path = chunk_dir / f"{scenario}_{i:04d}.pt"
+        spec = {"scenario": scenario, "chunk": i, **fingerprint}
+        if path.exists():
+            chunk = torch.load(path, weights_only=False)
+            if chunk["spec"] != spec:
+                raise UserError(
+                    f"{path} was made by another recipe (or checkpoints); remove "
+                    f"{chunk_dir} or choose another out_dir"
+                )
+        else:
+            c0 = time.perf_counter()
+            chunk = run_chunk(
+                scenario,
+                int(recipe["seed"]) + SCENARIOS.index(scenario) * len(layout) + i,
+                [rows[r] for r in row_ids],
+                [slots[s] for s in slot_ids],
+                arms,
+                recipe,
+                mpc,
+                model,
+                progress=f"{scenario} chunk {i}" if recipe["progress"] else None,
+            )
+            chunk.update(spec=spec, wall_s=time.perf_counter() - c0)
+            _save(path, chunk)
+            ran += 1
+        done.append(chunk)
+        bar.update(1)
+    bar.close()
+    wall = time.perf_counter() - t0
+    report = write_report(done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=ran)
+    print(f"table1: {ran} of {len(jobs)} chunks simulated, {len(jobs) - ran} resumed")
+    print(f"table1.md, results.json and plots in {out_dir}/ (wall {report['wall_s']:.0f} s)")
+    return report
+
+
+__all__ = ["RowSpec", "check_table1_recipe", "chunk_layout", "run_table1", "table_rows"]
