@@ -10,6 +10,7 @@ value) and an unknown key is an error.
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
     hmpc demo [recipes/demo.yaml]   # a short table1
     hmpc table1 [recipes/table1.yaml] [--set trials=2]   # Table I: participants x horizons
+    hmpc sweep [recipes/sweep_horizons.yaml] [--agent]   # one wandb run per grid point
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
@@ -81,6 +82,10 @@ def _run(argv: list[str] | None) -> int:
     cs.add_argument("participants", nargs="?", default="recipes/participants.yaml")
     cs.add_argument("--list", default="evaluation", help="which participant list of the file")
     cs.add_argument("--out", default="outputs/scenario_check.json")
+    sw = sub.add_parser("sweep", help="Table I over a wandb sweep grid, one wandb run each")
+    sw.add_argument("sweep", nargs="?", default="recipes/sweep_horizons.yaml")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    sw.add_argument("--agent", action="store_true", help="wandb.sweep + wandb.agent (a server)")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -132,6 +137,10 @@ def _run(argv: list[str] | None) -> int:
         from hmpc.eval.table1 import run_table1
 
         run_table1(load_recipe(args.recipe, parse_overrides(args.set)))
+    elif args.command == "sweep":
+        from hmpc.eval.sweep import run_sweep
+
+        run_sweep(args.sweep, parse_overrides(args.set), agent=args.agent)
     return 0
 
 

@@ -1,0 +1,196 @@
+"""Sweeps of Table I (e.g. over horizons) as wandb runs, from a file in wandb's sweep format.
+
+The file is a wandb sweep configuration (``method: grid``, ``parameters``: each ``values`` or
+``value``); ``wandb.sweep`` takes it as it is. hmpc reads its parameters as follows:
+
+- ``recipe`` (a ``value``): the base Table I recipe every run starts from;
+- ``horizon_steps``: the horizon of every horizon row of the base recipe that is not empty
+  (``rows.mpc``, and ``rows.oracle`` / ``cem`` / ``mppi`` where the base runs them);
+- ``scenario``: the run's one scenario;
+- any other name: a dotted key of the base recipe (``trials``, ``rows.oracle``, ``out_dir``...);
+  an unknown one is an error that names it.
+
+``hmpc sweep FILE`` expands the grid itself and runs each point as one wandb run (offline unless
+``WANDB_MODE`` says otherwise; run folders under the base recipe's ``out_dir``/wandb), grouped
+under the sweep's ``name``: its config, a table of the trials, the summary (success and peak
+force of each row; the first learned-MPC row's also as ``success_rate``...) and the plots.
+``--agent`` hands the same file to ``wandb.sweep`` + ``wandb.agent``, which needs a wandb
+server and a login.
+
+    hmpc sweep recipes/sweep_horizons.yaml [--set parameters.trials.value=1] [--agent]
+"""
+
+from __future__ import annotations
+
+import copy
+import itertools
+import os
+from pathlib import Path
+from typing import Any
+
+from hmpc.config import UserError, apply_overrides, load_recipe
+
+# wandb's top-level sweep keys (https://docs.wandb.ai/models/sweeps/sweep-config-keys).
+WANDB_SWEEP_KEYS = {
+    "name",
+    "description",
+    "method",
+    "metric",
+    "parameters",
+    "program",
+    "command",
+    "project",
+    "entity",
+    "early_terminate",
+    "run_cap",
+}
+HORIZON_ROW_KINDS = ("mpc", "oracle", "cem", "mppi")
+SUMMARY_FIELDS = ("success_rate", "peak_force_mean_N", "peak_force_max_N", "safety_stops")
+
+
+def load_sweep(path: str | Path, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The sweep file with its checks done (a grid of ``value`` / ``values`` parameters)."""
+    sweep = load_recipe(path, overrides)
+    unknown = set(sweep) - WANDB_SWEEP_KEYS
+    if unknown:
+        raise UserError(f"{path}: {sorted(unknown)} are not wandb sweep keys")
+    if sweep.get("method") != "grid":
+        raise UserError(
+            f"{path}: hmpc runs grid sweeps (method: grid), got {sweep.get('method')!r}"
+        )
+    if not sweep.get("name"):
+        raise UserError(f"{path}: the sweep needs a name (the runs' wandb group)")
+    params = sweep.get("parameters")
+    if not isinstance(params, dict) or "recipe" not in params:
+        raise UserError(f"{path}: parameters must include recipe: {{value: BASE_RECIPE}}")
+    for name, p in params.items():
+        ok = isinstance(p, dict) and (
+            set(p) == {"value"} or (set(p) == {"values"} and isinstance(p["values"], list))
+        )
+        if not ok or (set(p) == {"values"} and not p["values"]):
+            raise UserError(f"{path}: parameters.{name} must be {{value: x}} or {{values: [...]}}")
+    return sweep
+
+
+def grid(sweep: dict[str, Any]) -> list[dict[str, Any]]:
+    """Every point of the grid, as ``{parameter: value}``, in the file's order.
+
+    Example:
+        >>> grid({"parameters": {"recipe": {"value": "r.yaml"}, "h": {"values": [1, 5]}}})
+        [{'recipe': 'r.yaml', 'h': 1}, {'recipe': 'r.yaml', 'h': 5}]
+    """
+    names = list(sweep["parameters"])
+    choices = [p["values"] if "values" in p else [p["value"]] for p in sweep["parameters"].values()]
+    return [dict(zip(names, point, strict=True)) for point in itertools.product(*choices)]
+
+
+def run_name(sweep: dict[str, Any], point: dict[str, Any]) -> str:
+    """The run's name: the swept parameters' values, e.g. ``horizon_steps=20-scenario=catch``."""
+    swept = [n for n, p in sweep["parameters"].items() if "values" in p]
+    return "-".join(f"{n}={point[n]}" for n in swept) or sweep["name"]
+
+
+def table1_recipe(point: dict[str, Any], name: str) -> tuple[dict[str, Any], Path]:
+    """The Table I recipe of one grid point (its ``out_dir``: the base's, then ``name``) and
+    the base's ``out_dir``, where the wandb runs go."""
+    recipe = load_recipe(point["recipe"])
+    plain = {k: v for k, v in point.items() if k not in ("recipe", "horizon_steps", "scenario")}
+    recipe = apply_overrides(recipe, plain, f"sweep point {name}")
+    if "horizon_steps" in point:
+        for kind in HORIZON_ROW_KINDS:
+            if recipe["rows"].get(kind):
+                recipe["rows"][kind] = [point["horizon_steps"]]
+    if "scenario" in point:
+        recipe["scenarios"] = [point["scenario"]]
+    root = Path(recipe["out_dir"])
+    recipe["out_dir"] = str(root / name)
+    return recipe, root
+
+
+def log_run(run, report: dict[str, Any]) -> None:
+    """The trials as a ``wandb.Table``, the plots as images and the summary, into ``run``."""
+    import wandb
+
+    trials = report["trials"]
+    columns = list(trials[0])
+    data = [[v if not isinstance(v, list) else str(v) for v in t.values()] for t in trials]
+    images = {f"plots/{Path(p).stem}": wandb.Image(p) for p in report["plots"]}
+    run.log({"trials": wandb.Table(columns=columns, data=data), **images})
+    summary: dict[str, Any] = {"wall_s": report["wall_s"]}
+    for row in report["summary"]:
+        for field in SUMMARY_FIELDS:
+            summary[f"{row['scenario']}/{row['controller']}/{field}"] = row[field]
+    learned = next((r for r in report["summary"] if r["kind"] == "mpc"), report["summary"][0])
+    summary.update({field: learned[field] for field in SUMMARY_FIELDS})
+    run.summary.update(summary)
+
+
+def run_point(sweep: dict[str, Any], point: dict[str, Any], mode: str) -> dict[str, Any]:
+    """One grid point: Table I, then one wandb run (``mode``: offline / online) logging it."""
+    import wandb
+
+    from hmpc.eval.table1 import run_table1
+
+    name = run_name(sweep, point)
+    recipe, root = table1_recipe(point, name)
+    report = run_table1(copy.deepcopy(recipe))
+    root.mkdir(parents=True, exist_ok=True)
+    run = wandb.init(
+        project=sweep.get("project", "hmpc"),
+        group=sweep["name"],
+        name=name,
+        config={**point, "table1": recipe},
+        dir=str(root),
+        mode=mode,
+        reinit="finish_previous",
+    )
+    log_run(run, report)
+    run.finish()
+    return report
+
+
+def run_sweep(path: str | Path, overrides: dict[str, Any] | None = None, agent: bool = False):
+    """Every grid point of the sweep file as a wandb run; returns their Table I reports."""
+    sweep = load_sweep(path, overrides)
+    if agent:
+        return _run_agent(sweep)
+    mode = os.environ.get("WANDB_MODE", "offline")
+    points = grid(sweep)
+    for point in points:  # fail on a bad key before the first simulation
+        table1_recipe(point, run_name(sweep, point))
+    return [run_point(sweep, point, mode) for point in points]
+
+
+def _run_agent(sweep: dict[str, Any]) -> list[dict[str, Any]]:
+    """``wandb.sweep`` + ``wandb.agent`` on a wandb server (a login is needed)."""
+    import wandb
+
+    if os.environ.get("WANDB_MODE", "online") in ("offline", "disabled", "dryrun"):
+        raise UserError(
+            f"--agent needs a wandb server, but WANDB_MODE={os.environ['WANDB_MODE']}; "
+            "unset it (and `wandb login`), or run without --agent (offline runs)"
+        )
+    try:
+        logged_in = wandb.login(prompt=False, verify=True)
+    except Exception as err:  # wandb raises its own errors for bad keys, hosts and timeouts
+        raise UserError(f"--agent: no wandb login ({err}); run `wandb login` first") from None
+    if not logged_in:
+        raise UserError("--agent: no wandb login; run `wandb login` first")
+    sweep_id = wandb.sweep(sweep, project=sweep.get("project", "hmpc"))
+    reports = []
+
+    def one_run() -> None:
+        with wandb.init(group=sweep["name"]) as run:
+            point = dict(run.config)
+            from hmpc.eval.table1 import run_table1
+
+            recipe, _ = table1_recipe(point, run.name or run.id)
+            report = run_table1(recipe)
+            log_run(run, report)
+            reports.append(report)
+
+    wandb.agent(sweep_id, function=one_run, count=len(grid(sweep)))
+    return reports
+
+
+__all__ = ["grid", "load_sweep", "run_sweep", "table1_recipe"]
