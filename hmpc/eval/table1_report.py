@@ -17,8 +17,8 @@ Example:
     >>> row = summarize(trials)[0]
     >>> row["success_rate"], row["paper_success"], row["peak_force_max_N"], row["safety_stops"]
     (0.5, 0.975, 5.0, 1)
-    >>> [t["met"] for t in check_targets([row])]
-    [None, None, None, None, False, None, None, None, None]
+    >>> [(t["target"], t["met"]) for t in check_targets([row]) if t["met"] is not None]
+    [('catch: MPC 0.20 s success >= 95%', False)]
 """
 
 from __future__ import annotations
