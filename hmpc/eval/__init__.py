@@ -1,1 +1,2 @@
-"""Evaluation: the rollout path, held-out metrics, decision regret and the demo."""
+"""Evaluation: the rollout path, held-out metrics, decision regret, Table I (the demo is a short
+one) and its wandb sweeps."""
