@@ -12,6 +12,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import ParallelEnv
 
 from hmpc import keys
+from hmpc.config import load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.eval.rollout import RowGroups, episode_summary, make_env, run_episodes
 from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
@@ -116,6 +117,17 @@ def test_row_groups_drive_slices_of_one_env_and_episodes_end_at_done():
     # Only the MPC rows carry a moving estimator state; the straight line's rows keep zeros.
     h = rollout["next", keys.MODEL_STATE, keys.ESTIMATOR_H]
     assert h[0].abs().sum() > 0 and h[1].abs().sum() == 0
+
+
+def test_row_groups_keep_each_planners_own_number_of_costs():
+    fixed = _policy()
+    recipe = {**load_recipe(RECIPE), "planner": "cem"}
+    cem = HapticMPCPolicy.from_recipe(recipe, model=fixed.model)
+    policy = RowGroups([fixed, cem], rows=1)
+    env = make_env(CONFIG, policy, batch_size=2, seed=0)
+    costs = run_episodes(env, policy, max_steps=3)["next", keys.CANDIDATE_COST][:, -1]
+    assert costs.shape == (2, 28)  # the fixed set's 28; CEM scores its one action
+    assert costs[0].isfinite().all() and costs[1, 0].isfinite() and costs[1, 1:].isnan().all()
 
 
 def test_several_batch_dims_act_as_one_flat_batch():
