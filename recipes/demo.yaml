@@ -21,6 +21,7 @@ rows:
 max_steps: 800                 # 8 s: time for the catch to reach the elbow, not for a full
                                # dressing to reach the shoulder (README: Table I)
 batch_size: 40                 # one chunk per scenario
+workers: 2                     # one scenario per core
 seed: 0
 out_dir: outputs/demo
 progress: true

@@ -22,6 +22,7 @@ rows:                          # the table's controllers; [] or false leaves one
 max_steps: 1500                # 15 s per trial at most
 batch_size: 48                 # envs simulated together: the (row, trial) grid is cut into
                                # chunks of at most this many, each saved when done
+workers: 2                     # processes (one per core), each simulating one chunk at a time
 seed: 0
 out_dir: outputs/table1
 progress: true

@@ -26,7 +26,8 @@ def _in_repo(monkeypatch):
 
 def _recipe(tmp_path: Path, **overrides) -> dict:
     return load_recipe(
-        "recipes/table1.yaml", {"out_dir": str(tmp_path), "progress": False, **overrides}
+        "recipes/table1.yaml",
+        {"out_dir": str(tmp_path), "progress": False, "workers": 1, **overrides},
     )
 
 
@@ -167,3 +168,18 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys):
     assert again["chunks_run"] == 0 and again["trials"] == report["trials"]
     with pytest.raises(UserError, match="another recipe"):
         run_table1(_recipe(tmp_path, **{**overrides, "max_steps": 31}))
+
+
+@pytest.mark.slow  # two spawned workers import torch, torchrl and SAPIEN: ~30-50 s here
+def test_two_workers_give_the_same_trials_as_one(tmp_path):
+    overrides = {
+        "participants.count": 1,
+        "trials": 1,
+        "max_steps": 25,
+        "scenarios": ["catch"],
+        "rows": {"mpc": [], "oracle": [], "cem": [5], "mppi": [], "straight_line": True},
+        "batch_size": 1,
+    }
+    one = run_table1(_recipe(tmp_path / "one", **overrides))
+    two = run_table1(_recipe(tmp_path / "two", **overrides, workers=2))
+    assert two["chunks_run"] == 2 and two["trials"] == one["trials"]  # each chunk seeded alone

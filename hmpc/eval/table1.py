@@ -4,7 +4,8 @@ Every cell of the paper's protocol is a batch of envs: for each scenario, each r
 (learned MPC at a horizon, the oracle, CEM, MPPI, the straight line) drives ``trials`` envs per
 participant, all rows side by side in one batched env (:class:`~hmpc.eval.rollout.RowGroups`).
 ``batch_size`` caps the envs simulated together: the (row, trial) grid is then cut into chunks,
-each run, saved to ``out_dir/chunks/`` and skipped by a rerun (the unit of resumption). Trials
+each run (``workers`` processes at a time), saved to ``out_dir/chunks/`` and skipped by a
+rerun (the unit of resumption). Trials
 differ by the env's velocity noise and a per-trial jitter of the participant's fist
 (``pose_jitter``; the start pose stays that of the listed arm).
 
@@ -18,7 +19,9 @@ and the paths and force plots.
 from __future__ import annotations
 
 import copy
+import functools
 import hashlib
+import multiprocessing as mp
 import os
 import time
 from dataclasses import dataclass
@@ -48,6 +51,7 @@ TABLE1_KEYS = {
     "rows",
     "max_steps",
     "batch_size",
+    "workers",
     "seed",
     "out_dir",
     "progress",
@@ -123,7 +127,7 @@ def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
     if missing:
         raise UserError(f"table1 recipe is missing {sorted(missing)}")
     table_rows(recipe["rows"])
-    for key in ("trials", "max_steps", "batch_size"):
+    for key in ("trials", "max_steps", "batch_size", "workers"):
         _positive_int(recipe[key], f"table1.{key}")
     scenarios = recipe["scenarios"]
     if not scenarios or any(s not in SCENARIOS for s in scenarios):
@@ -286,60 +290,103 @@ def _save(path: Path, data: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+@dataclass(frozen=True)
+class ChunkJob:
+    """One chunk to simulate: its file, scenario, seed and block of (row, slot) indices."""
+
+    path: Path
+    spec: dict[str, Any]
+    seed: int
+    row_ids: range
+    slot_ids: range
+
+
+def simulate_chunk(job: ChunkJob, recipe: dict[str, Any], progress: bool) -> float:
+    """Simulates one chunk and saves it to ``job.path`` (atomically); returns its wall time.
+
+    Everything is built from the recipe, so that a worker process needs nothing else.
+    """
+    torch.set_num_threads(1)
+    torch.manual_seed(job.seed)  # CEM and MPPI sample from torch's global generator
+    c0 = time.perf_counter()
+    rows, arms = table_rows(recipe["rows"]), participants_of(recipe)
+    slots = [(p, t) for p in range(len(arms)) for t in range(int(recipe["trials"]))]
+    scenario = job.spec["scenario"]
+    chunk = run_chunk(
+        scenario,
+        job.seed,
+        [rows[r] for r in job.row_ids],
+        [slots[s] for s in job.slot_ids],
+        arms,
+        recipe,
+        mpc_recipe(recipe["mpc"]),
+        load_model(recipe["checkpoints"]),
+        progress=f"{scenario} chunk {job.spec['chunk']}" if progress else None,
+    )
+    chunk.update(spec=job.spec, wall_s=time.perf_counter() - c0)
+    _save(job.path, chunk)
+    return chunk["wall_s"]
+
+
 def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     """Runs (or resumes) every chunk of the recipe and writes the report; returns it."""
     from hmpc.eval.table1_report import write_report
 
     recipe = check_table1_recipe(recipe)
-    torch.set_num_threads(1)
     t0 = time.perf_counter()
     rows = table_rows(recipe["rows"])
     mpc = mpc_recipe(recipe["mpc"])
     arms = participants_of(recipe)
-    model = load_model(recipe["checkpoints"])
-    out_dir = Path(recipe["out_dir"])
-    chunk_dir = out_dir / CHUNK_DIR
+    load_model(recipe["checkpoints"])  # a missing or corrupt checkpoint fails here, not in a worker
+    chunk_dir = Path(recipe["out_dir"]) / CHUNK_DIR
     chunk_dir.mkdir(parents=True, exist_ok=True)
     fingerprint = _fingerprint(recipe, mpc, arms)
-    slots = [(p, t) for p in range(len(arms)) for t in range(int(recipe["trials"]))]
-    layout = chunk_layout(len(rows), len(slots), int(recipe["batch_size"]))
-    jobs = [(s, i, c) for s in recipe["scenarios"] for i, c in enumerate(layout)]
-    done, ran = [], 0
-    bar = tqdm(total=len(jobs), desc="table1 chunks", disable=not recipe["progress"])
-    for scenario, i, (row_ids, slot_ids) in jobs:
-        path = chunk_dir / f"{scenario}_{i:04d}.pt"
-        spec = {"scenario": scenario, "chunk": i, **fingerprint}
-        if path.exists():
-            chunk = torch.load(path, weights_only=False)
-            if chunk["spec"] != spec:
-                raise UserError(
-                    f"{path} was made by another recipe (or checkpoints); remove "
-                    f"{chunk_dir} or choose another out_dir"
-                )
-        else:
-            c0 = time.perf_counter()
-            chunk = run_chunk(
-                scenario,
-                int(recipe["seed"]) + SCENARIOS.index(scenario) * len(layout) + i,
-                [rows[r] for r in row_ids],
-                [slots[s] for s in slot_ids],
-                arms,
-                recipe,
-                mpc,
-                model,
-                progress=f"{scenario} chunk {i}" if recipe["progress"] else None,
+    layout = chunk_layout(len(rows), len(arms) * int(recipe["trials"]), int(recipe["batch_size"]))
+    jobs = [
+        ChunkJob(
+            chunk_dir / f"{scenario}_{i:04d}.pt",
+            {"scenario": scenario, "chunk": i, **fingerprint},
+            int(recipe["seed"]) + SCENARIOS.index(scenario) * len(layout) + i,
+            row_ids,
+            slot_ids,
+        )
+        for scenario in recipe["scenarios"]
+        for i, (row_ids, slot_ids) in enumerate(layout)
+    ]
+    for job in jobs:
+        if job.path.exists() and torch.load(job.path, weights_only=False)["spec"] != job.spec:
+            raise UserError(
+                f"{job.path} was made by another recipe (or checkpoints); remove "
+                f"{chunk_dir} or choose another out_dir"
             )
-            chunk.update(spec=spec, wall_s=time.perf_counter() - c0)
-            _save(path, chunk)
-            ran += 1
-        done.append(chunk)
-        bar.update(1)
+    todo = [job for job in jobs if not job.path.exists()]
+    workers = min(int(recipe["workers"]), max(len(todo), 1))
+    bar = tqdm(
+        total=len(jobs),
+        initial=len(jobs) - len(todo),
+        desc="table1 chunks",
+        disable=not recipe["progress"],
+    )
+    if workers == 1:
+        for job in todo:
+            simulate_chunk(job, recipe, recipe["progress"])
+            bar.update(1)
+    else:  # one process per core; the step bars of several processes would interleave
+        with mp.get_context("spawn").Pool(workers) as pool:
+            for _ in pool.imap_unordered(functools.partial(_simulate, recipe=recipe), todo):
+                bar.update(1)
     bar.close()
+    done = [torch.load(job.path, weights_only=False) for job in jobs]
     wall = time.perf_counter() - t0
-    report = write_report(done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=ran)
-    print(f"table1: {ran} of {len(jobs)} chunks simulated, {len(jobs) - ran} resumed")
+    out_dir = Path(recipe["out_dir"])
+    report = write_report(done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=len(todo))
+    print(f"table1: {len(todo)} of {len(jobs)} chunks simulated, {len(jobs) - len(todo)} resumed")
     print(f"table1.md, results.json and plots in {out_dir}/ (wall {report['wall_s']:.0f} s)")
     return report
+
+
+def _simulate(job: ChunkJob, recipe: dict[str, Any]) -> float:
+    return simulate_chunk(job, recipe, progress=False)
 
 
 __all__ = ["RowSpec", "check_table1_recipe", "chunk_layout", "run_table1", "table_rows"]
