@@ -513,7 +513,8 @@ class DressingEnv(EnvBase):
         """Loads ``get_state`` output (same batch size) and the participants it belongs to.
 
         Each env's SAPIEN arm is rebuilt for its participant and the colliders re-read, so the
-        solver and the scene stay in step. The random generator is not part of the state.
+        solver and the scene stay in step; they become the listed arms (``set_participants``).
+        The random generator is not part of the state.
         """
         if state.batch_size != self.batch_size or len(participants) != self.batch_size[0]:
             raise ValueError(
