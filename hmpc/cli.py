@@ -8,7 +8,9 @@ value) and an unknown key is an error.
     hmpc evaluate --estimator E.pt --predictor P.pt --dataset data/dressing --out outputs/metrics
     hmpc evaluate --predictor P.pt --dataset data/dressing --split val   # model selection
     hmpc decisions --model a=E.pt,P.pt --model b=E2.pt,P2.pt --driver a   # regret vs oracle
-    hmpc demo [recipes/demo.yaml]
+    hmpc demo [recipes/demo.yaml]   # a short table1
+    hmpc table1 [recipes/table1.yaml] [--set trials=2]   # Table I: participants x horizons
+    hmpc sweep [recipes/sweep_horizons.yaml] [--agent]   # one wandb run per grid point
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation]   # straight pulls
     hmpc render --scenario full_arm --controller mpc [--participant 3] --out outputs/render
     hmpc select [recipes/select.yaml]   # rank (F, G) pairs by closed loop on validation arms
@@ -45,6 +47,7 @@ def _run(argv: list[str] | None) -> int:
         ("train", None),
         ("demo", "recipes/demo.yaml"),
         ("select", "recipes/select.yaml"),
+        ("table1", "recipes/table1.yaml"),
     ):
         p = sub.add_parser(name)
         p.add_argument("recipe", nargs="?" if default else None, default=default)
@@ -100,6 +103,10 @@ def _run(argv: list[str] | None) -> int:
     sc = sub.add_parser("sysid-convert", help="a robot log (CSV/NPZ) to recorded trials")
     sc.add_argument("log", help="CSV or NPZ with the columns of docs/sysid.md")
     sc.add_argument("--out", required=True, help="recorded-trials directory to write")
+    sw = sub.add_parser("sweep", help="Table I over a wandb sweep grid, one wandb run each")
+    sw.add_argument("sweep", nargs="?", default="recipes/sweep_horizons.yaml")
+    sw.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
+    sw.add_argument("--agent", action="store_true", help="wandb.sweep + wandb.agent (a server)")
     args = parser.parse_args(argv)
 
     if args.command == "collect":
@@ -180,10 +187,14 @@ def _run(argv: list[str] | None) -> int:
             run = fit.run_sysid if args.command == "sysid" else record.record
             report = run(load_recipe(args.recipe, parse_overrides(args.set)))
             print(json.dumps(report.get("recovery", report), indent=1))
-    elif args.command == "demo":
-        from hmpc.eval.demo import run_demo
+    elif args.command in ("demo", "table1"):  # the demo is a short Table I
+        from hmpc.eval.table1 import run_table1
 
-        run_demo(load_recipe(args.recipe, parse_overrides(args.set)))
+        run_table1(load_recipe(args.recipe, parse_overrides(args.set)))
+    elif args.command == "sweep":
+        from hmpc.eval.sweep import run_sweep
+
+        run_sweep(args.sweep, parse_overrides(args.set), agent=args.agent)
     return 0
 
 
