@@ -26,3 +26,5 @@ seed: 0
 out_dir: outputs/demo
 progress: true
 env: {}
+render: null                   # pictures cost 1-2 min per trial here (make demo: <= 5 min);
+                               # `hmpc render` or table1's render section draws them

@@ -17,4 +17,5 @@ parameters:
   rows.cem: {value: []}
   rows.mppi: {value: []}
   rows.straight_line: {value: false}
+  render: {value: null}                 # no 3D pictures per run (hmpc render draws them)
   out_dir: {value: outputs/sweep_horizons}   # runs' Table I outputs; wandb/ holds the runs

@@ -27,3 +27,8 @@ seed: 0
 out_dir: outputs/table1
 progress: true
 env: {}                        # hmpc.envs.DressingConfig overrides (not scenario / jitter)
+render:                        # after the table: one trial per scenario in 3D (PNG + GIF in
+  recipe: recipes/render.yaml  # out_dir/render/, `hmpc render`); null: no pictures
+  controller: mpc              # straight | mpc | oracle
+  horizon_steps: 20
+  participant: 0               # index into the evaluation list

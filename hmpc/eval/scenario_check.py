@@ -31,6 +31,7 @@ from hmpc import keys
 from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
+from hmpc.envs.dressing.env import REACHED_ELBOW_X
 from hmpc.eval.rollout import RowGroups, episode_summary, make_env, run_episodes
 from hmpc.mpc.oracle import OraclePolicy
 
@@ -142,7 +143,8 @@ def oracle_trials(
     env.append_transform(policy.make_tensordict_primer())
     label = f"oracle {scenario}" if progress else None
     rollout = run_episodes(env, policy, max_steps, progress=label)
-    final = episode_summary(rollout, (keys.SUCCESS, keys.SAFETY_STOP))
+    flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.ARM_IN_SLEEVE, REACHED_ELBOW_X)
+    final = episode_summary(rollout, flags)
     force = torch.linalg.vector_norm(rollout["next", keys.MEASUREMENT][..., keys.FORCE], dim=-1)
     peak = torch.where(final["live"], force, 0.0).amax(-1)
     out: dict[str, Any] = {}
@@ -153,8 +155,16 @@ def oracle_trials(
             "success": float(success.float().mean()),
             "safety_stops": int(final[keys.SAFETY_STOP][rows].sum()),
             "per_participant": [
-                {"participant": b, "success": bool(ok), "peak_force_N": round(float(f), 2)}
-                for b, (ok, f) in enumerate(zip(success, peak[rows], strict=True))
+                {
+                    "participant": b,
+                    "success": bool(final[keys.SUCCESS][i * n + b]),
+                    "peak_force_N": round(float(peak[i * n + b]), 2),
+                    "stopped_at_10N": bool(final[keys.SAFETY_STOP][i * n + b]),
+                    "reached_elbow_x": bool(final[REACHED_ELBOW_X][i * n + b]),
+                    "arm_in_sleeve": bool(final[keys.ARM_IN_SLEEVE][i * n + b]),
+                    "seconds": round(float(final["steps"][i * n + b]) * keys.CONTROL_DT, 2),
+                }
+                for b in range(n)
             ],
         }
     return out

@@ -32,7 +32,7 @@ import torch
 from tqdm.auto import tqdm
 
 from hmpc import keys
-from hmpc.config import UserError
+from hmpc.config import UserError, load_recipe
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
@@ -56,7 +56,9 @@ TABLE1_KEYS = {
     "out_dir",
     "progress",
     "env",
+    "render",
 }
+RENDER_KEYS = {"recipe", "controller", "horizon_steps", "participant"}
 PARTICIPANT_KEYS = {"file", "list", "count"}
 # Row kinds with horizons (env steps), and their labels in the table.
 HORIZON_ROWS = {"mpc": "MPC", "oracle": "oracle", "cem": "CEM", "mppi": "MPPI"}
@@ -151,7 +153,32 @@ def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
         )
     if part["count"] is not None:
         _positive_int(part["count"], "table1.participants.count")
+    render = recipe["render"]
+    if render is not None and (not isinstance(render, dict) or set(render) != RENDER_KEYS):
+        raise UserError(f"table1.render needs {sorted(RENDER_KEYS)} or null, got {render!r}")
     return recipe
+
+
+def render_trials(recipe: dict[str, Any]) -> list[Path]:
+    """Pictures of one trial per scenario (``hmpc render`` with the recipe's ``render``
+    section, the table's checkpoints and time limit) in ``out_dir/render``."""
+    from hmpc.eval.render import render_from_recipe
+
+    spec = recipe["render"]
+    paths = []
+    for scenario in recipe["scenarios"]:
+        overrides = {
+            "scenario": scenario,
+            "controller": spec["controller"],
+            "horizon_steps": spec["horizon_steps"],
+            "participant": spec["participant"],
+            "checkpoints": recipe["checkpoints"],
+            "max_steps": recipe["max_steps"],
+            "out_dir": str(Path(recipe["out_dir"]) / "render"),
+            "progress": recipe["progress"],
+        }
+        paths += render_from_recipe(load_recipe(spec["recipe"], overrides))
+    return paths
 
 
 def participants_of(recipe: dict[str, Any]) -> list[Anthropometry]:
@@ -382,6 +409,8 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     report = write_report(done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=len(todo))
     print(f"table1: {len(todo)} of {len(jobs)} chunks simulated, {len(jobs) - len(todo)} resumed")
     print(f"table1.md, results.json and plots in {out_dir}/ (wall {report['wall_s']:.0f} s)")
+    if recipe["render"] is not None:
+        print(f"pictures: {', '.join(str(p) for p in render_trials(recipe))}")
     return report
 
 
