@@ -154,8 +154,9 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys):
     straight = {"recipe": "recipes/render.yaml", "controller": "straight", "horizon_steps": 20}
     render = {**straight, "participant": 0}
     report = run_table1(_recipe(tmp_path, **overrides, render=render))
-    pictures = sorted(p.name for p in (tmp_path / "render").iterdir())
-    assert pictures[-1] == "catch_straight_p0.gif" and len(pictures) > 1  # + PNG key frames
+    pictures = {p.name for p in (tmp_path / "render").iterdir()}
+    assert "catch_straight_p0.gif" in pictures
+    assert any(name.startswith("catch_straight_p0_t") for name in pictures)  # PNG key frames
     names = [r["controller"] for r in report["summary"]]
     assert names == ["MPC 0.01 s", "MPC 0.20 s", "oracle 0.01 s", "CEM 0.05 s", "straight line"]
     assert report["chunks"] == report["chunks_run"] == 3  # 5 rows, 2 envs at a time
