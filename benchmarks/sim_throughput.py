@@ -6,7 +6,11 @@ backend of the same solver; then runs one native process per core to measure the
 combined throughput. Prints JSON with the median and spread (min/max over repetitions) of each
 measurement.
 
-    python benchmarks/sim_throughput.py [--batch 1 8 32 128] [--reps 5] [--steps 10]
+The sleeve hangs free at the full_arm start, where the collision pass's broad phase skips
+almost every vertex; ``--contact`` times the catch pull instead, after ``CONTACT_STEPS`` steps
+that hook the seam on the fist (the sleeve then lies on the arm, as in most collected steps).
+
+    python benchmarks/sim_throughput.py [--batch 1 8 32 128] [--reps 5] [--steps 10] [--contact]
 """
 
 from __future__ import annotations
@@ -24,16 +28,23 @@ import torch
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 
+CONTACT_STEPS = 250  # 2.5 s of the catch pull at 0.1 m/s: the seam is on the fist
 
-def time_env(batch: int, backend: str, steps: int, reps: int, device: str) -> list[float]:
+
+def time_env(
+    batch: int, backend: str, steps: int, reps: int, device: str, contact: bool = False
+) -> list[float]:
     """Seconds per env step, one value per repetition (after one warm-up repetition)."""
     torch.set_num_threads(1)
-    base = DressingConfig(scenario="full_arm")
+    base = DressingConfig(scenario="catch" if contact else "full_arm", force_limit=1e3)
     cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, backend=backend))
     env = DressingEnv(cfg, batch_size=batch, device=device)
     td = env.reset()
     action = torch.zeros(batch, keys.ACTION_DIM, device=device)
     action[:, 0] = 0.1
+    for _ in range(CONTACT_STEPS if contact else 0):
+        td[keys.ACTION] = action
+        td = env.step(td)["next"]
     out = []
     for r in range(reps + 1):
         if device == "cuda":
@@ -73,23 +84,25 @@ def main() -> None:
     p.add_argument(
         "--torch-max-batch", type=int, default=1, help="largest B for the (slow) torch baseline"
     )
+    p.add_argument("--contact", action="store_true", help="time the hooked catch pull")
     args = p.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     cores = os.cpu_count() or 1
     results = []
     for device in devices:
         for b in args.batch:
-            row = {"device": device, "batch": b}
+            row = {"device": device, "batch": b, "contact": args.contact}
             fast = "native" if device == "cpu" else "torch"
-            main = time_env(b, fast, args.steps, args.reps, device)
+            main = time_env(b, fast, args.steps, args.reps, device, args.contact)
             row[fast] = summary(main, b)
             if device == "cpu" and b <= args.torch_max_batch:
-                ref = time_env(b, "torch", args.steps, args.reps, device)
+                ref = time_env(b, "torch", args.steps, args.reps, device, args.contact)
                 row["torch"] = summary(ref, b)
                 row["speedup_native_vs_torch"] = statistics.median(ref) / statistics.median(main)
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
-                    per = pool.map(_worker, [(b, fast, args.steps, args.reps, device)] * cores)
+                    job = (b, fast, args.steps, args.reps, device, args.contact)
+                    per = pool.map(_worker, [job] * cores)
                 # Every process ran the same repetitions concurrently: combine rep by rep.
                 combined = [max(s) for s in zip(*per, strict=True)]
                 row[f"native_{cores}_procs"] = summary(combined, b, cores)
