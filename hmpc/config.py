@@ -122,6 +122,15 @@ def apply_overrides(
     return recipe
 
 
+def check_keys(recipe: Mapping[str, Any], allowed: set[str], where: str) -> None:
+    """:class:`UserError` naming the keys of ``recipe`` that are not in ``allowed``."""
+    unknown = set(recipe) - allowed
+    if unknown:
+        raise UserError(
+            f"unknown {where} key(s) {sorted(unknown)}; expected some of {sorted(allowed)}"
+        )
+
+
 def load_recipe(
     recipe: Mapping | str | Path, overrides: Mapping[str, Any] | None = None
 ) -> dict[str, Any]:

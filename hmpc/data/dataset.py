@@ -62,32 +62,9 @@ def load_dataset(path: str | Path | Sequence[str | Path]) -> TensorDict:
     if not isinstance(path, (str, Path)):
         return _load_datasets(list(path))
     path = Path(path)
-    chunks = sorted(p for p in path.glob("chunk_*") if p.is_dir())
-    if not chunks:
-        raise UserError(f"no dataset at {path}: no chunk_*/ directories (run hmpc collect)")
-    parts = []
-    for chunk in chunks:
-        try:
-            td = TensorDict.load_memmap(chunk)
-        except Exception as err:  # tensordict raises KeyError/OSError/RuntimeError here
-            raise UserError(
-                f"chunk {chunk} is corrupt or partial ({err!r}); delete it and "
-                "rerun the collection to regenerate it"
-            ) from err
-        for key in (MEASUREMENT, FORCE_MAP, ACTION, VALID):
-            if key not in td.keys():
-                raise UserError(f"{chunk} has no {key!r} entry")
-        n = td.batch_size[0]
-        trials = {key: td[key].clone() for key in (MEASUREMENT, FORCE_MAP, ACTION)}
-        trials[VALID] = td[VALID].reshape(n).clone()
-        if PARTICIPANT in td.keys():
-            trials[PARTICIPANT] = td[PARTICIPANT].reshape(n).clone()
-        if ANTHROPOMETRY in td.keys():
-            trials[ANTHROPOMETRY] = td[ANTHROPOMETRY].clone()
-        parts.append(TensorDict(trials, batch_size=[n]))
-    lengths = {p[MEASUREMENT].shape[1] for p in parts}
-    if len(lengths) != 1:
-        raise UserError(f"chunks in {path} have different trial lengths {sorted(lengths)}")
+    parts = read_chunks(
+        path, (MEASUREMENT, FORCE_MAP, ACTION, VALID), (PARTICIPANT, ANTHROPOMETRY), "hmpc collect"
+    )
     for key in (PARTICIPANT, ANTHROPOMETRY):
         if len({key in p.keys() for p in parts}) != 1:
             raise UserError(f"only some chunks in {path} have a {key!r} entry")
@@ -97,6 +74,41 @@ def load_dataset(path: str | Path | Sequence[str | Path]) -> TensorDict:
     except UserError as err:
         raise UserError(f"{path}: {err}") from None
     return dataset
+
+
+def read_chunks(
+    path: Path, required: Sequence[str], optional: Sequence[str] = (), writer: str = "hmpc collect"
+) -> list[TensorDict]:
+    """Every trial of each memory-mapped chunk ``path/chunk_*/`` (the collection layout): the
+    ``required`` entries and those of ``optional`` a chunk has, in memory, ``valid`` flat;
+    :class:`UserError` for a missing, corrupt or partial chunk or unequal trial lengths
+    (``writer``: the command that makes such chunks, for the message)."""
+    chunks = sorted(p for p in path.glob("chunk_*") if p.is_dir())
+    if not chunks:
+        raise UserError(f"no dataset at {path}: no chunk_*/ directories (run {writer})")
+    parts = []
+    for chunk in chunks:
+        try:
+            td = TensorDict.load_memmap(chunk)
+        except Exception as err:  # tensordict raises KeyError/OSError/RuntimeError here
+            raise UserError(
+                f"chunk {chunk} is corrupt or partial ({err!r}); delete it and "
+                f"rerun {writer} to regenerate it"
+            ) from err
+        for key in required:
+            if key not in td.keys():
+                raise UserError(f"{chunk} has no {key!r} entry")
+        n = td.batch_size[0]
+        present = [*required, *(key for key in optional if key in td.keys())]
+        trials = {key: td[key].clone() for key in present}
+        for key in (VALID, PARTICIPANT):
+            if key in trials:
+                trials[key] = trials[key].reshape(n)
+        parts.append(TensorDict(trials, batch_size=[n]))
+    lengths = {p[MEASUREMENT].shape[1] for p in parts}
+    if len(lengths) != 1:
+        raise UserError(f"chunks in {path} have different trial lengths {sorted(lengths)}")
+    return parts
 
 
 def _load_datasets(paths: list[str | Path]) -> TensorDict:

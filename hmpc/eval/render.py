@@ -45,7 +45,7 @@ from tensordict.nn import TensorDictModuleBase  # noqa: E402
 from torchrl.envs import EnvBase, Transform, TransformedEnv  # noqa: E402
 
 from hmpc import keys  # noqa: E402
-from hmpc.config import UserError  # noqa: E402
+from hmpc.config import UserError, check_keys  # noqa: E402
 from hmpc.envs import Anthropometry, DressingEnv  # noqa: E402
 from hmpc.envs.dressing.scene import GRIPPER_HALF_SIZE  # noqa: E402
 from hmpc.eval.rollout import episode_summary, run_episodes  # noqa: E402
@@ -375,9 +375,7 @@ def render_from_recipe(recipe: dict[str, Any]) -> list[Path]:
     from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
     from hmpc.mpc.scripted import StraightLinePolicy
 
-    unknown = set(recipe) - RENDER_KEYS
-    if unknown:
-        raise UserError(f"unknown render config key(s) {sorted(unknown)}")
+    check_keys(recipe, RENDER_KEYS, "render config")
     controller = recipe["controller"]
     if controller not in CONTROLLERS:
         raise UserError(f"render: controller must be one of {CONTROLLERS}, got {controller!r}")

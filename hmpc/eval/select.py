@@ -22,7 +22,7 @@ from typing import Any
 import torch
 
 from hmpc import keys
-from hmpc.config import UserError
+from hmpc.config import UserError, check_keys
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
 from hmpc.eval.scenario_check import load_participants
@@ -80,9 +80,7 @@ def closed_loop_rows(
 def select_models(recipe: dict[str, Any]) -> dict[str, Any]:
     """Runs the selection of ``recipe`` (``recipes/select.yaml``); returns and writes the report
     (``ranking``: pairs best first, ``scenarios``: per-trial rows, ``markdown``)."""
-    unknown = set(recipe) - SELECT_KEYS
-    if unknown:
-        raise UserError(f"unknown select config key(s) {sorted(unknown)}")
+    check_keys(recipe, SELECT_KEYS, "select config")
     if recipe["list"] == "evaluation":
         raise UserError(
             "select: the evaluation participants are held out for the final table; "

@@ -32,7 +32,7 @@ import torch
 from tqdm.auto import tqdm
 
 from hmpc import keys
-from hmpc.config import UserError, load_recipe
+from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
@@ -122,9 +122,7 @@ def table_rows(rows: dict[str, Any]) -> list[RowSpec]:
 
 def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
     """The recipe with its checks done (unknown or missing keys, bad values: ``UserError``)."""
-    unknown = set(recipe) - TABLE1_KEYS
-    if unknown:
-        raise UserError(f"unknown table1 key(s) {sorted(unknown)}; expected {sorted(TABLE1_KEYS)}")
+    check_keys(recipe, TABLE1_KEYS, "table1")
     missing = TABLE1_KEYS - set(recipe)
     if missing:
         raise UserError(f"table1 recipe is missing {sorted(missing)}")

@@ -35,7 +35,7 @@ import yaml
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
-from hmpc.config import UserError, load_recipe
+from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.garment import GarmentConfig
 from hmpc.eval.rollout import env_config
@@ -73,11 +73,7 @@ WANDB_KEYS = {"mode", "project"}
 def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     """The sysid recipe with its references resolved; :class:`UserError` on a mistake."""
     cfg = load_recipe(cfg)
-    unknown = set(cfg) - SYSID_KEYS
-    if unknown:
-        raise UserError(
-            f"unknown sysid key(s) {sorted(unknown)}; expected some of {sorted(SYSID_KEYS)}"
-        )
+    check_keys(cfg, SYSID_KEYS, "sysid")
     missing = {"out_dir", "trials", "generations", "population", "parameters"} - set(cfg)
     if missing:
         raise UserError(f"sysid recipe is missing {sorted(missing)}")

@@ -26,7 +26,7 @@ import torch
 from tensordict import TensorDict
 
 from hmpc import keys
-from hmpc.config import UserError, load_recipe
+from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.scenarios import get_scenario
 from hmpc.eval.rollout import env_config
@@ -79,11 +79,7 @@ def scripted_actions(
 
 def check_record_config(cfg: dict[str, Any]) -> dict[str, Any]:
     cfg = load_recipe(cfg)
-    unknown = set(cfg) - RECORD_KEYS
-    if unknown:
-        raise UserError(
-            f"unknown sysid-record key(s) {sorted(unknown)}; expected some of {sorted(RECORD_KEYS)}"
-        )
+    check_keys(cfg, RECORD_KEYS, "sysid-record")
     if not isinstance(cfg.get("sets"), Mapping) or not cfg["sets"]:
         raise UserError("sysid-record.sets must map set names to lists of trials")
     for name, trials in cfg["sets"].items():

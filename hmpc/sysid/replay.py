@@ -33,6 +33,7 @@ from tensordict import TensorDict
 
 from hmpc import keys
 from hmpc.config import UserError
+from hmpc.data.dataset import read_chunks
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.garment import GarmentConfig
 
@@ -43,29 +44,12 @@ START_YAW_TOLERANCE = 1e-6  # rad: the env starts every trial at yaw 0
 def load_trials(path: str | Path) -> TensorDict:
     """The valid recorded trials of a directory (module doc): measurement and action."""
     path = Path(path)
-    chunks = sorted(p for p in path.glob("chunk_*") if p.is_dir())
-    if not chunks:
-        raise UserError(f"no recorded trials at {path}: no chunk_*/ directories")
-    parts = []
-    for chunk in chunks:
-        try:
-            td = TensorDict.load_memmap(chunk)
-        except Exception as err:  # tensordict raises KeyError/OSError/RuntimeError here
-            raise UserError(f"{chunk}: not a memory-mapped TensorDict ({err!r})") from err
-        for key in (keys.MEASUREMENT, keys.ACTION, keys.VALID):
-            if key not in td.keys():
-                raise UserError(f"{chunk} has no {key!r} entry")
-        n = td.batch_size[0]
-        valid = td[keys.VALID].reshape(n)
-        parts.append(
-            TensorDict(
-                {k: td[k][valid].clone() for k in (keys.MEASUREMENT, keys.ACTION)},
-                batch_size=[int(valid.sum())],
-            )
+    parts = [
+        part[part[keys.VALID]].select(keys.MEASUREMENT, keys.ACTION)
+        for part in read_chunks(
+            path, (keys.MEASUREMENT, keys.ACTION, keys.VALID), (), "hmpc sysid-record"
         )
-    lengths = {p[keys.MEASUREMENT].shape[1] for p in parts}
-    if len(lengths) != 1:
-        raise UserError(f"{path}: chunks have different trial lengths {sorted(lengths)}")
+    ]
     trials = torch.cat(parts, 0)
     check_trials(trials, str(path))
     return trials
