@@ -86,8 +86,11 @@ def _run(argv: list[str] | None) -> int:
     cs.add_argument("participants", nargs="?", default="recipes/participants.yaml")
     cs.add_argument("--list", default="evaluation", help="which participant list of the file")
     cs.add_argument("--out", default="outputs/scenario_check.json")
+    cs.add_argument("--scenarios", nargs="+", default=["catch", "full_arm"])
+    cs.add_argument("--count", type=int, help="only the first N participants of the list")
     cs.add_argument("--oracle", action="store_true", help="also run the oracle at --horizons")
     cs.add_argument("--horizons", type=int, nargs="+", default=[1, 20], help="env steps")
+    cs.add_argument("--oracle-steps", type=int, default=1500, help="oracle trial length")
     rd = sub.add_parser("render", help="one trial in 3D: PNG key frames and an animated GIF")
     rd.add_argument("recipe", nargs="?", default="recipes/render.yaml")
     rd.add_argument("--scenario", help="full_arm | catch")
@@ -148,12 +151,20 @@ def _run(argv: list[str] | None) -> int:
     elif args.command == "check-scenarios":
         from hmpc.eval.scenario_check import check_scenarios
 
+        bad_count = args.count is not None and args.count < 1
+        if not set(args.scenarios) <= {"catch", "full_arm"} or bad_count:
+            raise UserError("check-scenarios: --scenarios of catch, full_arm; --count >= 1")
         report = check_scenarios(
-            args.participants, args.list, args.horizons if args.oracle else None
+            args.participants,
+            args.list,
+            args.horizons if args.oracle else None,
+            tuple(args.scenarios),
+            args.count,
+            args.oracle_steps,
         )
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         Path(args.out).write_text(json.dumps(report, indent=1))
-        for scenario in ("catch", "full_arm"):
+        for scenario in args.scenarios:
             print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
             for horizon, row in report[scenario].get("oracle", {}).items():
                 print(f"  oracle {horizon}: {row['success']:.0%} success")

@@ -52,3 +52,9 @@ def test_the_oracle_check_reports_each_horizon_and_participant():
     for row in report.values():
         assert [p["participant"] for p in row["per_participant"]] == [0, 1]
         assert row["success"] == 0.0  # 3 steps reach no elbow
+
+
+def test_an_unknown_scenario_or_count_is_a_user_error(tmp_path):
+    out = ["--out", str(tmp_path / "x")]
+    assert main(["check-scenarios", LISTS, "--scenarios", "hover", *out]) == 2
+    assert main(["check-scenarios", LISTS, "--count", "0", *out]) == 2

@@ -17,7 +17,8 @@ the straight line cannot avoid should be avoidable with 0.2 s of foresight (pape
 hardly with 0.01 s (6.25 %).
 
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation] [--out FILE]
-                         [--oracle] [--horizons 1 20]
+                         [--scenarios catch full_arm] [--count N]
+                         [--oracle] [--horizons 1 20] [--oracle-steps 1500]
 """
 
 from __future__ import annotations
@@ -174,17 +175,23 @@ def check_scenarios(
     path: str | Path,
     which: str = "evaluation",
     oracle_horizons: list[int] | None = None,
+    scenarios: tuple[str, ...] = ("catch", "full_arm"),
+    count: int | None = None,
+    oracle_steps: int = 1500,
 ) -> dict[str, Any]:
-    """Both scenarios over one participant list: the rows and the share that behaves; with
-    ``oracle_horizons``, the oracle's success at each of them too."""
-    participants = load_participants(path, which)
+    """The scenarios over one participant list (its first ``count``): the straight pulls' rows
+    and the share that behaves; with ``oracle_horizons``, the oracle's trials (at most
+    ``oracle_steps`` steps) at each of them too."""
+    participants = load_participants(path, which)[:count]
     report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED}
-    for scenario in ("catch", "full_arm"):
+    for scenario in scenarios:
         rows = straight_pulls(scenario, participants)
         share = sum(r["as_in_the_paper"] for r in rows) / len(rows)
         report[scenario] = {"as_in_the_paper": share, "rows": rows}
         if oracle_horizons:
-            report[scenario]["oracle"] = oracle_trials(scenario, participants, oracle_horizons)
+            report[scenario]["oracle"] = oracle_trials(
+                scenario, participants, oracle_horizons, max_steps=oracle_steps
+            )
     report["criteria"] = {
         "catch": f"10 N stop before the gripper passes the fist's X + {CATCH_MARGIN} m, "
         "fist carrying more than forearm + upper arm",
