@@ -19,8 +19,8 @@ Example:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Any
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import torch
 from tensordict import TensorDictBase
@@ -29,8 +29,12 @@ from torchrl.data import Composite
 from torchrl.envs import EnvBase, InitTracker, TensorDictPrimer, TransformedEnv
 from tqdm.auto import tqdm
 
+from hmpc import keys
 from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.anthropometry import Anthropometry
+
+Row = TypeVar("Row")
 
 
 def env_config(fields: dict[str, Any], where: str) -> DressingConfig:
@@ -99,6 +103,35 @@ def episode_summary(rollout: TensorDictBase, flags: Sequence[str] = ()) -> dict[
     for flag in flags:
         out[flag] = rollout["next", flag][rows, last, 0]
     return out
+
+
+def run_row_groups(
+    config: DressingConfig,
+    participants: Sequence[Anthropometry],
+    rows: Sequence[Row],
+    build: Callable[[Row, DressingEnv, slice], TensorDictModuleBase],
+    max_steps: int,
+    flags: Sequence[str] = (),
+    seed: int | None = None,
+    progress: str | None = None,
+) -> tuple[TransformedEnv, TensorDictBase, dict[str, torch.Tensor]]:
+    """The rows of a results table as one batched env: env ``i * n + b`` is row ``i``'s policy
+    on ``participants[b]`` (n of them). ``build(row, env, envs)`` makes row i's policy for the
+    envs ``envs`` of ``env`` (an oracle plans on that env). One trial per env
+    (:func:`run_episodes`); returns the env (its ``base_env.participants`` as the trials had
+    them, e.g. jittered), the rollout and its :func:`episode_summary` with ``peak_force`` (B,),
+    each trial's largest tared |F|."""
+    n = len(participants)
+    env = make_env(config, batch_size=n * len(rows), seed=seed)
+    env.base_env.set_participants(list(participants) * len(rows))
+    policies = [build(row, env.base_env, slice(i * n, (i + 1) * n)) for i, row in enumerate(rows)]
+    policy = RowGroups(policies, rows=n)
+    env.append_transform(policy.make_tensordict_primer())
+    rollout = run_episodes(env, policy, max_steps, progress=progress)
+    final = episode_summary(rollout, flags)
+    force = torch.linalg.vector_norm(rollout["next", keys.MEASUREMENT][..., keys.FORCE], dim=-1)
+    final["peak_force"] = torch.where(final["live"], force, 0.0).amax(-1)
+    return env, rollout, final
 
 
 class RowGroups(TensorDictModuleBase):
@@ -174,4 +207,4 @@ class RowGroups(TensorDictModuleBase):
         return torch.cat([value, pad.to(value.device)], -1)
 
 
-__all__ = ["RowGroups", "episode_summary", "make_env", "run_episodes"]
+__all__ = ["RowGroups", "episode_summary", "make_env", "run_episodes", "run_row_groups"]

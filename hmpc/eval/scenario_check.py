@@ -33,7 +33,7 @@ from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import REACHED_ELBOW_X
-from hmpc.eval.rollout import RowGroups, episode_summary, make_env, run_episodes
+from hmpc.eval.rollout import run_row_groups
 from hmpc.mpc.oracle import OraclePolicy
 
 SPEED = 0.1  # m/s, the paper's straight line
@@ -133,21 +133,18 @@ def oracle_trials(
     """The oracle at each horizon (env steps) on every participant, all in one batched env;
     per horizon the success share and each participant's outcome and peak |F|."""
     n = len(participants)
-    env = make_env(DressingConfig(scenario=scenario), batch_size=n * len(horizons), seed=0)
-    base = env.base_env
-    base.set_participants(participants * len(horizons))
-    policies = [
-        OraclePolicy.from_recipe(mpc, base, slice(i * n, (i + 1) * n), horizon_steps=h)
-        for i, h in enumerate(horizons)
-    ]
-    policy = RowGroups(policies, rows=n)
-    env.append_transform(policy.make_tensordict_primer())
-    label = f"oracle {scenario}" if progress else None
-    rollout = run_episodes(env, policy, max_steps, progress=label)
     flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.ARM_IN_SLEEVE, REACHED_ELBOW_X)
-    final = episode_summary(rollout, flags)
-    force = torch.linalg.vector_norm(rollout["next", keys.MEASUREMENT][..., keys.FORCE], dim=-1)
-    peak = torch.where(final["live"], force, 0.0).amax(-1)
+    _, _, final = run_row_groups(
+        DressingConfig(scenario=scenario),
+        participants,
+        horizons,
+        lambda h, env, envs: OraclePolicy.from_recipe(mpc, env, envs, horizon_steps=h),
+        max_steps,
+        flags,
+        seed=0,
+        progress=f"oracle {scenario}" if progress else None,
+    )
+    peak = final["peak_force"]
     out: dict[str, Any] = {}
     for i, h in enumerate(horizons):
         rows = slice(i * n, (i + 1) * n)

@@ -24,7 +24,7 @@ import torch
 from hmpc import keys
 from hmpc.config import UserError, check_keys
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
+from hmpc.eval.rollout import env_config, run_row_groups
 from hmpc.eval.scenario_check import load_participants
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 
@@ -49,19 +49,21 @@ def closed_loop_rows(
     """One trial per (pair, participant) on ``scenario``; per pair: each trial's success, peak
     gripper force and length (steps), and how many ended at a 10 N stop, collision, the
     workspace's edge or a divergence."""
-    fields = {"scenario": scenario, **recipe.get("env", {})}
-    config = env_config(fields, "select.env")
+    config = env_config({"scenario": scenario, **recipe.get("env", {})}, "select.env")
     rows = len(arms)
-    env = make_env(config, batch_size=rows * len(policies), seed=int(recipe["seed"]))
-    env.base_env.set_participants(list(arms) * len(policies))
-    policy = RowGroups(list(policies.values()), rows=rows)
-    env.append_transform(policy.make_tensordict_primer())
     label = f"select {scenario}" if recipe.get("progress", True) else None
-    rollout = run_episodes(env, policy, int(recipe["max_steps"]), progress=label)
     flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
-    final = episode_summary(rollout, flags)
-    force = torch.linalg.vector_norm(rollout["next", keys.MEASUREMENT][..., keys.FORCE], dim=-1)
-    peak = torch.where(final["live"], force, 0.0).amax(-1)
+    _, _, final = run_row_groups(
+        config,
+        arms,
+        list(policies.values()),
+        lambda policy, env, envs: policy,
+        int(recipe["max_steps"]),
+        flags,
+        seed=int(recipe["seed"]),
+        progress=label,
+    )
+    peak = final["peak_force"]
     out = {}
     for i, name in enumerate(policies):
         sl = slice(i * rows, (i + 1) * rows)

@@ -35,7 +35,7 @@ from hmpc import keys
 from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.eval.rollout import RowGroups, env_config, episode_summary, make_env, run_episodes
+from hmpc.eval.rollout import env_config, run_row_groups
 from hmpc.eval.scenario_check import load_participants
 from hmpc.mpc.oracle import OraclePolicy
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
@@ -260,22 +260,22 @@ def run_chunk(
         {"scenario": scenario, "pose_jitter": float(recipe["pose_jitter"]), **recipe["env"]},
         "table1.env",
     )
-    env = make_env(config, batch_size=m * len(rows), seed=seed)
-    env.base_env.set_participants([arms[p] for _ in rows for p, _ in slots])
-    policies = [
-        _policy(row, mpc, model, env.base_env, slice(i * m, (i + 1) * m))
-        for i, row in enumerate(rows)
-    ]
-    policy = RowGroups(policies, rows=m)
-    env.append_transform(policy.make_tensordict_primer())
-    rollout = run_episodes(env, policy, int(recipe["max_steps"]), progress=progress)
-    final = episode_summary(rollout, FLAGS)
+    env, rollout, final = run_row_groups(
+        config,
+        [arms[p] for p, _ in slots],
+        rows,
+        lambda row, env, envs: _policy(row, mpc, model, env, envs),
+        int(recipe["max_steps"]),
+        FLAGS,
+        seed=seed,
+        progress=progress,
+    )
     live = final["live"]  # (B, T)
     nxt = rollout["next"]
     meas = nxt[keys.MEASUREMENT]
     pos = torch.where(live[..., None], meas[..., keys.POS], torch.nan)
     force = torch.where(live, torch.linalg.vector_norm(meas[..., keys.FORCE], dim=-1), torch.nan)
-    peak = torch.nan_to_num(force, nan=0.0).amax(-1)
+    peak = final["peak_force"]
     ended = nxt["terminated"][..., 0].any(-1)
     trials = []
     for b in range(m * len(rows)):
