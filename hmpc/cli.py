@@ -55,7 +55,9 @@ def _run(argv: list[str] | None) -> int:
     ev = sub.add_parser("evaluate", help="held-out metrics report for F, G or the pair")
     ev.add_argument("--estimator")
     ev.add_argument("--predictor")
-    ev.add_argument("--dataset", required=True)
+    ev.add_argument(
+        "--dataset", required=True, nargs="+", help="one or more collection dirs (as trained)"
+    )
     ev.add_argument("--out", default="outputs/metrics")
     ev.add_argument(
         "--split",
@@ -126,7 +128,11 @@ def _run(argv: list[str] | None) -> int:
         from hmpc.eval.metrics import evaluate
 
         results = evaluate(
-            args.estimator, args.predictor, load_dataset(args.dataset), args.out, split=args.split
+            args.estimator,
+            args.predictor,
+            load_dataset(args.dataset[0] if len(args.dataset) == 1 else args.dataset),
+            args.out,
+            split=args.split,
         )
         print(json.dumps(results.get("targets", results), indent=1))
     elif args.command == "decisions":

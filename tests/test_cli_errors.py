@@ -64,6 +64,13 @@ def test_missing_dataset(tmp_path, capsys):
     _fails(capsys, argv, str(tmp_path / "nothing"), "no chunk_*/")
 
 
+def test_dataset_listed_twice(tmp_path, capsys):
+    # Several --dataset dirs are read as one dataset, as trained on `dataset: [a, b]`.
+    data = str(tmp_path / "data")
+    argv = ["evaluate", "--estimator", str(ESTIMATOR), "--dataset", data, data]
+    _fails(capsys, argv, data, "listed twice")
+
+
 def test_partial_dataset(tmp_path, capsys):
     (tmp_path / "data" / "chunk_00000").mkdir(parents=True)  # a chunk that never finished
     argv = ["evaluate", "--estimator", str(ESTIMATOR), "--dataset", str(tmp_path / "data")]
