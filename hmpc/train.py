@@ -39,6 +39,7 @@ from tqdm.auto import tqdm
 
 from hmpc.config import UserError, apply_overrides, load_recipe
 from hmpc.data.dataset import (
+    HELD,
     TARGET_MEASUREMENTS,
     check_dataset,
     dataset_fingerprint,
@@ -315,7 +316,10 @@ class _PredictorTask:
         for name, weight in config["loss"]["channel_weights"].items():
             weights[CHANNEL_GROUPS[name]] = weight
         squared = (out[DELTA_NORMALIZED] - target).square() * weights
-        return squared.mean() / weights.mean()
+        # Blocks in which the guard changed the action carry the LSTM's state on but no loss.
+        held = batch[HELD].unsqueeze(-1).to(squared.dtype)  # (B, J, 1, 1)
+        scored = held.sum().clamp_min(1.0) * squared.shape[-2] * squared.shape[-1]
+        return (squared * held).sum() / scored / weights.mean()
 
 
 def train_estimator(

@@ -13,6 +13,7 @@ from tensordict import TensorDict
 
 from hmpc.config import UserError, load_recipe, parse_overrides
 from hmpc.data.dataset import (
+    HELD,
     TARGET_MEASUREMENTS,
     check_dataset,
     dataset_fingerprint,
@@ -31,6 +32,7 @@ from hmpc.keys import (
 )
 from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
 from hmpc.train import (
+    _PredictorTask,
     default_config,
     resolve_config,
     train_estimator,
@@ -196,10 +198,28 @@ def test_decision_steps_layout(dataset):
     assert torch.equal(steps[MEASUREMENT][3, 2], dataset[MEASUREMENT][3, 40])
     assert torch.equal(steps[ACTION][3, 2], dataset[ACTION][3, 40])
     assert torch.equal(steps[TARGET_MEASUREMENTS][3, 2], dataset[MEASUREMENT][3, 41:61])
+    assert steps[HELD].all()
     moved = dataset.clone()
-    moved[ACTION][5, 23, 0] += 0.1
-    with pytest.raises(ValueError, match="trial 5: action is not held constant"):
-        decision_steps(moved)
+    moved[ACTION][5, 23, 0] += 0.1  # as the exploration guard does mid-block
+    held = decision_steps(moved)[HELD][..., 0]
+    assert not held[5, 1] and held.sum() == held.numel() - 1
+
+
+def test_predictor_loss_skips_blocks_the_guard_changed(dataset):
+    # A block whose target the held action did not cause adds nothing to G's loss, however
+    # wrong the model is on it.
+    torch.manual_seed(0)
+    steps = decision_steps(dataset[dataset[VALID]][:8])
+    config = resolve_config("predictor", {})
+    model = _PredictorTask.build(config, steps)
+    base = _PredictorTask.loss(model, steps, config)
+    wrong = steps.clone()
+    wrong[TARGET_MEASUREMENTS][2, 1] += 100.0
+    wrong[HELD][2, 1] = False
+    masked = _PredictorTask.loss(model, wrong, config)
+    assert masked < 2 * base
+    wrong[HELD][2, 1] = True
+    assert _PredictorTask.loss(model, wrong, config) > 10 * base
 
 
 def test_load_dataset_from_memmap_chunks(dataset, tmp_path):

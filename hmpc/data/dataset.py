@@ -11,8 +11,11 @@ A dataset is a ``TensorDict`` with batch size ``(N,)``, one entry per trial::
 
 T is a multiple of 20 and the same for every trial. ``action[:, t]`` is applied after
 ``measurement[:, t]`` is observed (TorchRL convention: ``measurement[:, t + 1]`` is its result)
-and is held over each block ``t in [20 j, 20 j + 20)``. Other keys are ignored. Invalid trials
-may hold NaN; valid ones must be finite.
+and is normally held over each block ``t in [20 j, 20 j + 20)``; a block in which it changes
+(the exploration guard of :mod:`hmpc.data.guard` took over mid-block) is kept in the trial's
+sequence but marked ``HELD = False`` in :func:`decision_steps`, so that G is never taught a
+future that the block's first action did not cause. Other keys are ignored. Invalid trials may
+hold NaN; valid ones must be finite.
 
 On disk (:func:`load_dataset`) a dataset is a directory of chunks ``chunk_*/`` (sorted by
 name), each written with ``td.memmap(path)`` from such a TensorDict of batch ``(n,)``
@@ -54,6 +57,7 @@ from hmpc.keys import (
 
 # Targets live under their own keys: the modules write FORCE_MAP/PREDICTED_MEASUREMENTS.
 TARGET_MEASUREMENTS = "target_measurements"  # (J, 20, 13) in decision-step data
+HELD = "action_held"  # (J, 1) bool in decision-step data: the block's action never changed
 
 
 def load_dataset(path: str | Path | Sequence[str | Path]) -> TensorDict:
@@ -291,21 +295,16 @@ def decision_steps(dataset: TensorDictBase, horizon: int = STEPS_PER_DECISION) -
     """Decision-step sequences ``(N, J)`` with J = T / horizon - 1 (see module doc).
 
     Entries: ``MEASUREMENT`` x_{20j}, ``ACTION`` a_{20j}, ``TARGET_MEASUREMENTS``
-    x_{20j+1..20j+20} and ``IS_INIT``. Raises if a valid trial's action changes inside a block.
+    x_{20j+1..20j+20}, ``IS_INIT`` and ``HELD`` (False where the action changed inside the
+    block: its target is not the result of ``ACTION``, and losses and metrics skip it).
     """
     measurement, action = dataset[MEASUREMENT], dataset[ACTION]
     n, t = measurement.shape[:2]
     j = t // horizon - 1
     if t % horizon or j < 1:
         raise UserError(f"trial length T={t} must be a multiple of {horizon} and >= {2 * horizon}")
-    blocks = action.reshape(n, t // horizon, horizon, ACTION_DIM)
-    held = (blocks == blocks[:, :, :1]).flatten(1).all(1) | ~dataset[VALID]
-    if not held.all():
-        bad = (~held).nonzero()[0].item()
-        raise UserError(
-            f"trial {bad}: action is not held constant over {horizon}-step blocks "
-            f"(expected action[t] constant for t in [{horizon}j, {horizon}j+{horizon}))"
-        )
+    blocks = action[:, : j * horizon].reshape(n, j, horizon, ACTION_DIM)
+    held = (blocks == blocks[:, :, :1]).flatten(2).all(2, keepdim=True)
     is_init = torch.zeros(n, j, 1, dtype=torch.bool)
     is_init[:, 0] = True
     return TensorDict(
@@ -316,6 +315,7 @@ def decision_steps(dataset: TensorDictBase, horizon: int = STEPS_PER_DECISION) -
                 n, j, horizon, MEAS_DIM
             ),
             IS_INIT: is_init,
+            HELD: held,
         },
         batch_size=[n, j],
     )

@@ -41,6 +41,7 @@ from torchrl.modules import set_recurrent_mode
 
 from hmpc.config import UserError
 from hmpc.data.dataset import (
+    HELD,
     TARGET_MEASUREMENTS,
     dataset_fingerprint,
     decision_steps,
@@ -210,7 +211,8 @@ def predictor_metrics(
         "persistence": x_t.unsqueeze(-2).expand_as(truth),
         "constant_velocity": constant_velocity(x_t, x_prev, predictor.horizon),
     }
-    return {name: _group_rmse(p - truth) for name, p in methods.items()}, pred
+    held = steps[HELD][..., 0]  # blocks the guard changed are not the action's result
+    return {name: _group_rmse((p - truth)[held]) for name, p in methods.items()}, pred
 
 
 def _previous(measurement: torch.Tensor, stride: int, n_steps: int) -> torch.Tensor:
@@ -245,11 +247,15 @@ def composed_metrics(
             cv = constant_velocity(x[:, t], prev, horizon_steps).unsqueeze(1)
             ahead = x[:, t + 1 : t + 1 + horizon_steps].unsqueeze(1)
             target = truth[:, t + horizon_steps]
-            errors["model"].append(fc.force_map[:, 0] - target)
-            errors["persistence"].append(force_map - target)
-            errors["constant_velocity"].append(model.estimate_ahead(cv, state)[:, 0] - target)
+            # Score only blocks whose action was held (not changed by the exploration guard).
+            held = (a[:, t : t + decision] == a[:, t : t + 1]).flatten(1).all(1)
+            errors["model"].append((fc.force_map[:, 0] - target)[held])
+            errors["persistence"].append((force_map - target)[held])
+            errors["constant_velocity"].append(
+                (model.estimate_ahead(cv, state)[:, 0] - target)[held]
+            )
             errors["estimator_on_true_measurements"].append(
-                model.estimate_ahead(ahead, state)[:, 0] - target
+                (model.estimate_ahead(ahead, state)[:, 0] - target)[held]
             )
             state = model.commit(state, fc, torch.zeros(n, dtype=torch.long))
     return {
