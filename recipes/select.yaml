@@ -3,7 +3,7 @@
 mpc: recipes/mpc.yaml          # cost, candidates, planner, safety monitor
 models:                        # name: {estimator, predictor} checkpoints to compare
   shipped: {estimator: checkpoints/estimator.pt, predictor: checkpoints/predictor.pt}
-  large: {estimator: checkpoints/large/estimator.pt, predictor: checkpoints/large/predictor.pt}
+  random_only: {estimator: checkpoints/random_only/estimator.pt, predictor: checkpoints/random_only/predictor.pt}
 participants: recipes/participants.yaml
 list: validation               # never evaluation (the final table's people)
 scenarios: [full_arm, catch]

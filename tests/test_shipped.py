@@ -10,7 +10,7 @@ import pytest
 from hmpc.modules import load_haptic_model, read_checkpoint
 
 ROOT = Path(__file__).parents[1]
-PAIRS = ("checkpoints", "checkpoints/large")  # the demo's pair; the most-data pair
+PAIRS = ("checkpoints", "checkpoints/random_only")  # the demo's pair; before DAgger
 
 
 @pytest.mark.parametrize("pair", PAIRS)
