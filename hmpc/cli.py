@@ -130,7 +130,7 @@ def _run(argv: list[str] | None) -> int:
         results = evaluate(
             args.estimator,
             args.predictor,
-            load_dataset(args.dataset[0] if len(args.dataset) == 1 else args.dataset),
+            load_dataset(args.dataset),
             args.out,
             split=args.split,
         )

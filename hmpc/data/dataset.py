@@ -291,6 +291,14 @@ def _split_size(fraction: float, n: int) -> int:
     return 0 if fraction == 0 else max(1, round(fraction * n))
 
 
+def held_blocks(action: torch.Tensor, horizon: int = STEPS_PER_DECISION) -> torch.Tensor:
+    """(N, T // horizon) bool: the action (N, T, 4) stayed constant over each block
+    ``[horizon j, horizon j + horizon)`` (False where the exploration guard took over)."""
+    n, t = action.shape[:2]
+    blocks = action[:, : t - t % horizon].reshape(n, t // horizon, horizon, -1)
+    return (blocks == blocks[:, :, :1]).flatten(2).all(2)
+
+
 def decision_steps(dataset: TensorDictBase, horizon: int = STEPS_PER_DECISION) -> TensorDict:
     """Decision-step sequences ``(N, J)`` with J = T / horizon - 1 (see module doc).
 
@@ -303,8 +311,7 @@ def decision_steps(dataset: TensorDictBase, horizon: int = STEPS_PER_DECISION) -
     j = t // horizon - 1
     if t % horizon or j < 1:
         raise UserError(f"trial length T={t} must be a multiple of {horizon} and >= {2 * horizon}")
-    blocks = action[:, : j * horizon].reshape(n, j, horizon, ACTION_DIM)
-    held = (blocks == blocks[:, :, :1]).flatten(2).all(2, keepdim=True)
+    held = held_blocks(action, horizon)[:, :j, None]
     is_init = torch.zeros(n, j, 1, dtype=torch.bool)
     is_init[:, 0] = True
     return TensorDict(

@@ -46,6 +46,7 @@ from hmpc.data.dataset import (
     dataset_fingerprint,
     decision_steps,
     fingerprint_size,
+    held_blocks,
     load_dataset,
     split_trials,
 )
@@ -237,6 +238,7 @@ def composed_metrics(
     for idx in torch.arange(test.batch_size[0]).split(batch_size):
         x, a, truth = test[MEASUREMENT][idx], test[ACTION][idx], test[FORCE_MAP][idx]
         n, steps = x.shape[:2]
+        held = held_blocks(a, decision)  # score only blocks the exploration guard left alone
         state = model.initial_state(n)
         for t in range(steps):
             force_map, state = model.estimate(x[:, t], state)
@@ -247,15 +249,14 @@ def composed_metrics(
             cv = constant_velocity(x[:, t], prev, horizon_steps).unsqueeze(1)
             ahead = x[:, t + 1 : t + 1 + horizon_steps].unsqueeze(1)
             target = truth[:, t + horizon_steps]
-            # Score only blocks whose action was held (not changed by the exploration guard).
-            held = (a[:, t : t + decision] == a[:, t : t + 1]).flatten(1).all(1)
-            errors["model"].append((fc.force_map[:, 0] - target)[held])
-            errors["persistence"].append((force_map - target)[held])
+            scored = held[:, t // decision]
+            errors["model"].append((fc.force_map[:, 0] - target)[scored])
+            errors["persistence"].append((force_map - target)[scored])
             errors["constant_velocity"].append(
-                (model.estimate_ahead(cv, state)[:, 0] - target)[held]
+                (model.estimate_ahead(cv, state)[:, 0] - target)[scored]
             )
             errors["estimator_on_true_measurements"].append(
-                (model.estimate_ahead(ahead, state)[:, 0] - target)[held]
+                (model.estimate_ahead(ahead, state)[:, 0] - target)[scored]
             )
             state = model.commit(state, fc, torch.zeros(n, dtype=torch.long))
     return {
