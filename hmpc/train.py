@@ -40,8 +40,10 @@ from tqdm.auto import tqdm
 from hmpc.config import UserError, apply_overrides, load_recipe
 from hmpc.data.dataset import (
     HELD,
+    MAX_SKIPPED_SHARE,
     TARGET_MEASUREMENTS,
     check_dataset,
+    check_skipped_share,
     dataset_fingerprint,
     decision_steps,
     held_out_trials,
@@ -118,7 +120,14 @@ def default_config(kind: str) -> dict:
         # Relative weight of each channel group in G's loss (normalised units): the planner
         # reads G's forces (through F), so the recipe may stress them.
         **(
-            {"loss": {"channel_weights": {name: 1.0 for name in CHANNEL_GROUPS}}}
+            {
+                "loss": {
+                    "channel_weights": {name: 1.0 for name in CHANNEL_GROUPS},
+                    # G skips blocks whose action changed mid-block; more than this share of
+                    # them in the training data is refused (hmpc.data.dataset).
+                    "max_skipped_blocks": MAX_SKIPPED_SHARE,
+                }
+            }
             if kind == "predictor"
             else {}
         ),
@@ -178,6 +187,8 @@ def _check_values(c: dict) -> None:
     }
     if "dropout" in c["model"]:  # the predictor's
         checks["model.dropout"] = 0 <= c["model"]["dropout"] < 1
+    if "max_skipped_blocks" in c.get("loss", {}):
+        checks["loss.max_skipped_blocks"] = 0 <= c["loss"]["max_skipped_blocks"] <= 1
     for group, weight in c.get("loss", {}).get("channel_weights", {}).items():
         checks[f"loss.channel_weights.{group}"] = 0 <= weight < float("inf")
     for name, ok in checks.items():
@@ -360,6 +371,12 @@ def _fit(
     splits = split_trials(dataset, **config["split"])
     sequences = task.sequences(dataset)
     train, val = sequences[splits["train"]], sequences[splits["val"]]
+    skipped = None
+    if HELD in sequences.keys():
+        used = torch.cat([splits["train"], splits["val"]])
+        skipped = check_skipped_share(
+            sequences[used], config["loss"]["max_skipped_blocks"], f"{task.kind} training data"
+        )
     device = torch.device(config["device"])
 
     resume = None
@@ -427,6 +444,7 @@ def _fit(
                     "best_val_loss": best,
                     "improved": improved,
                     "epoch_time_s": time.perf_counter() - start,
+                    **({} if skipped is None else {"skipped_block_share": skipped}),
                 }
             )
             bar.update(1)

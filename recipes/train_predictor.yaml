@@ -37,6 +37,8 @@ loss:
     yaw: 1.0
     force: 1.0
     torque: 1.0
+  max_skipped_blocks: 0.2       # refuse data whose action changes inside more blocks than this
+                                # (G skips them; the exploration guard changes ~5-10 %)
 log:
   logger: wandb                 # offline run in out_dir/wandb; "none": only out_dir/log.jsonl
   exp_name: predictor

@@ -222,6 +222,27 @@ def test_predictor_loss_skips_blocks_the_guard_changed(dataset):
     assert _PredictorTask.loss(model, wrong, config) > 10 * base
 
 
+def test_training_reports_skipped_blocks_and_refuses_data_whose_actions_are_not_held(
+    dataset, tmp_path
+):
+    config = {"model": TINY, "log": QUIET, "train": {"max_epochs": 1}}
+    guarded = dataset.clone()
+    valid = guarded[VALID].nonzero()[:, 0]
+    guarded[ACTION][valid[:9], 25] += 0.01  # a guard-like takeover in 9 of ~500 blocks
+    train_predictor(config, guarded, tmp_path / "guarded")
+    record = json.loads((tmp_path / "guarded" / "log.jsonl").read_text().splitlines()[0])
+    assert 0 < record["skipped_block_share"] < 0.05
+    # Actions that change every step (a collection bug, not the guard) leave G almost nothing.
+    jittered = dataset.clone()
+    jittered[ACTION] += 1e-3 * torch.randn_like(jittered[ACTION])
+    with pytest.raises(UserError, match=r"changed inside 100.0% of the decision blocks"):
+        train_predictor(config, jittered, tmp_path / "jittered")
+    allowed = {**config, "loss": {"max_skipped_blocks": 1.0}}
+    path = train_predictor(allowed, jittered, tmp_path / "allowed")  # the user may lift it
+    with pytest.raises(UserError, match="the test trials of the dataset: the action changed"):
+        evaluate(None, path, jittered, tmp_path / "eval")  # and evaluate refuses such data
+
+
 def test_load_dataset_from_memmap_chunks(dataset, tmp_path):
     dataset[:50].memmap(tmp_path / "chunk_000")
     extra = dataset[50:].clone()
@@ -275,6 +296,7 @@ def test_fit_beats_baselines_on_held_out_trials(trained, dataset):
     # Predictor G: well below persistence 0.2 s ahead, in force and in position.
     for group in ("force", "position", "velocity"):
         assert pred["model"][group]["0.2s"] < 0.6 * pred["persistence"][group]["0.2s"]
+    assert results["predictor_skipped_block_share"] == 0.0  # synthetic actions are held
     rmse = composed["force_map_rmse_n"]
     assert rmse["model"] < 0.6 * rmse["persistence"] and rmse["model"] < rmse["constant_velocity"]
     # Targets are computed from the numbers above, not asserted to hold.

@@ -58,6 +58,9 @@ from hmpc.keys import (
 # Targets live under their own keys: the modules write FORCE_MAP/PREDICTED_MEASUREMENTS.
 TARGET_MEASUREMENTS = "target_measurements"  # (J, 20, 13) in decision-step data
 HELD = "action_held"  # (J, 1) bool in decision-step data: the block's action never changed
+# Guarded random collection changes the action inside ~9 % of blocks, MPC-driven collection ~5 %;
+# a much larger share is not the guard but a collection bug, and G would silently learn from few.
+MAX_SKIPPED_SHARE = 0.2
 
 
 def load_dataset(path: str | Path | Sequence[str | Path]) -> TensorDict:
@@ -297,6 +300,19 @@ def held_blocks(action: torch.Tensor, horizon: int = STEPS_PER_DECISION) -> torc
     n, t = action.shape[:2]
     blocks = action[:, : t - t % horizon].reshape(n, t // horizon, horizon, -1)
     return (blocks == blocks[:, :, :1]).flatten(2).all(2)
+
+
+def check_skipped_share(steps: TensorDictBase, limit: float, what: str) -> float:
+    """Share of decision blocks in ``steps`` (from :func:`decision_steps`) whose action changed
+    mid-block, so that G's loss and metrics skip them; raises when it is above ``limit``."""
+    share = 1.0 - steps[HELD].float().mean().item() if steps.numel() else 0.0
+    if share > limit:
+        raise UserError(
+            f"{what}: the action changed inside {share:.1%} of the decision blocks (limit "
+            f"{limit:.0%}); the exploration guard alone changes ~10 %, so the data's actions "
+            "are not held over blocks (check the collection)"
+        )
+    return share
 
 
 def decision_steps(dataset: TensorDictBase, horizon: int = STEPS_PER_DECISION) -> TensorDict:

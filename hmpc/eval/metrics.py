@@ -42,7 +42,9 @@ from torchrl.modules import set_recurrent_mode
 from hmpc.config import UserError
 from hmpc.data.dataset import (
     HELD,
+    MAX_SKIPPED_SHARE,
     TARGET_MEASUREMENTS,
+    check_skipped_share,
     dataset_fingerprint,
     decision_steps,
     fingerprint_size,
@@ -363,8 +365,14 @@ def evaluate(
     if "predictor" in models:
         splits = tests["predictor"]
         test = dataset[splits[split]]
+        skipped = check_skipped_share(
+            decision_steps(test, models["predictor"].horizon),
+            MAX_SKIPPED_SHARE,
+            f"the {split} trials of the dataset",
+        )
         scores, pred = predictor_metrics(models["predictor"], test)
         results["predictor"] = scores
+        results["predictor_skipped_block_share"] = skipped
         results["targets"]["predictor_force_rmse_0.2s"] = _target(
             scores["model"]["force"]["0.2s"], scores["persistence"]["force"]["0.2s"], "persistence"
         )
@@ -502,7 +510,8 @@ def _markdown(results: dict, plots: list[str]) -> str:
             for group, values in groups.items():
                 cells = " | ".join(_fmt(values[h]) for h in horizons)
                 lines.append(f"| {name} | {group} | {cells} |")
-        lines.append("")
+        share = results["predictor_skipped_block_share"]
+        lines += ["", f"Skipped: {share:.1%} of the blocks (the action changed mid-block).", ""]
     if "composed" in results:
         composed = results["composed"]
         lines += [
