@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from pathlib import Path
 
@@ -16,12 +17,15 @@ from hmpc import keys
 from hmpc.config import UserError, load_recipe
 from hmpc.data.collect import ExploringPlanner, check_collect_config, collect
 from hmpc.data.dataset import dataset_fingerprint, held_out_trials, load_dataset, split_trials
+from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
+from hmpc.eval.rollout import env_config
 from hmpc.eval.scenario_check import load_participants
 from hmpc.eval.select import select_models
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.oracle import OraclePlanner
 from hmpc.mpc.planner import FixedSetPlanner
 from hmpc.mpc.policy import mpc_recipe
 from hmpc.train import train_from_recipe
@@ -83,6 +87,51 @@ def test_exploring_collection_takes_random_candidates_and_noise(mpc_cfg):
     data = load_dataset(noisy["out_dir"])  # still held over each decision block
     blocks = data[keys.ACTION].reshape(2, 3, keys.STEPS_PER_DECISION, keys.ACTION_DIM)
     assert torch.equal(blocks, blocks[:, :, :1].expand_as(blocks))
+
+
+def test_oracle_collection_executes_the_oracles_choice_from_the_full_arm_start(
+    tmp_path, monkeypatch
+):
+    monkeypatch.chdir(ROOT)
+    cfg = load_recipe(
+        "recipes/collect_oracle.yaml",
+        {
+            "out_dir": str(tmp_path / "oracle_data"),
+            "trials": 2,
+            "trials_per_chunk": 2,
+            "workers": 1,
+            "steps": 40,
+            "horizon_steps": 5,
+            "epsilon": 0.0,
+            "action_noise": 0.0,
+            "progress": False,
+        },
+    )
+    collect(cfg)
+    data = load_dataset(cfg["out_dir"])  # the random collection's layout
+    assert data[keys.ACTION].shape == (2, 40, keys.ACTION_DIM) and data[keys.VALID].all()
+    # The first decision is the oracle's own, planned on the same start (same seed, same arms).
+    env_cfg = env_config(
+        {"scenario": "random", "randomize_participant": True, **cfg["env"]}, "collect.env"
+    )
+    env = DressingEnv(env_cfg, batch_size=2, seed=cfg["seed"])
+    env.reset()
+    recipe = mpc_recipe("recipes/mpc.yaml")
+    oracle = OraclePlanner(
+        dataclasses.replace(env_cfg, force_limit=recipe["safety"]["max_force"]),
+        2,
+        CandidateSet.from_config(recipe["candidates"]),
+        HapticCost.from_config(recipe["cost"]),
+        horizon_steps=5,
+    )
+    assert torch.equal(data[keys.ACTION][:, 0], oracle.plan(env).action)
+    blocks = data[keys.ACTION].reshape(2, 2, keys.STEPS_PER_DECISION, keys.ACTION_DIM)
+    assert torch.equal(blocks, blocks[:, :, :1].expand_as(blocks))  # held over each block
+    assert (blocks[:, :, 0, None] == _candidates()).all(-1).any(-1).all()  # always a candidate
+    explored = {**cfg, "epsilon": 1.0, "action_noise": 0.01, "out_dir": cfg["out_dir"] + "_e"}
+    collect(explored)
+    moved = load_dataset(explored["out_dir"])[keys.ACTION][:, 0]
+    assert not (moved[:, None] == _candidates()).all(-1).any()  # noisy: off every candidate
 
 
 def test_exploring_planner_without_exploration_is_the_fixed_set_planner(monkeypatch):

@@ -1,6 +1,6 @@
 """Data collection: trials at 5 Hz decisions, driven by random actions or by the MPC itself.
 
-Two drivers (``driver:`` in the recipe), one dataset layout:
+Three drivers (``driver:`` in the recipe), one dataset layout:
 
 - ``random`` (``recipes/collect.yaml``, paper Sec. III): self-supervised, no reward and no goal.
   Each trial starts at a random pose in front of a random participant's fist and a new random
@@ -14,8 +14,14 @@ Two drivers (``driver:`` in the recipe), one dataset layout:
   cheapest (:class:`ExploringPlanner`), and Gaussian noise (``action_noise`` m/s, 0.1x of it on
   yaw) is added to the executed action. Its chunks also hold ``candidate_index`` (the executed
   candidate) and ``planned_index`` (the controller's own choice), per step.
+- ``oracle`` (``recipes/collect_oracle.yaml``): the same exploration around the oracle's choices
+  (:class:`~hmpc.mpc.oracle.OraclePlanner`: the candidates scored on clones of the true
+  simulator, 28x the simulation per decision), so the data show what the controller that
+  dresses does where the learned one fails, e.g. the opening turned around the elbow, which
+  random or learned-MPC trials reach rarely. Its shadow stops candidates at the MPC recipe's
+  ``safety.max_force``, as in evaluation.
 
-Neither driver has the safety monitor: collection keeps the forces past the controller's stop
+No driver has the safety monitor: collection keeps the forces past the controller's stop
 (up to the env's ``force_limit``). Both draw a new random arm per trial; an arm of
 ``held_out_participants`` (``recipes/participants.yaml``: the evaluation and validation
 people) is refused, so those people are never training data.
@@ -61,16 +67,18 @@ from hmpc import keys
 from hmpc.config import UserError, load_recipe
 from hmpc.data.dataset import held_out_trials
 from hmpc.data.guard import GUARDED, ExplorationGuard
+from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
+from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
 from hmpc.mpc.planner import FixedSetPlanner, Plan
 from hmpc.mpc.policy import DecisionPolicy, HapticMPCPolicy, load_model, mpc_recipe
 
-DRIVERS = ("random", "mpc")
+DRIVERS = ("random", "mpc", "oracle")
 # Keys every recipe has (driver: random when absent), then each driver's own.
 COMMON_KEYS = {
     "out_dir",
@@ -89,6 +97,7 @@ COMMON_KEYS = {
 DRIVER_KEYS = {
     "random": {"candidate_fraction", "perturbation", "uniform_low", "uniform_high", "candidates"},
     "mpc": {"mpc", "checkpoints", "horizon_steps", "epsilon", "action_noise"},
+    "oracle": {"mpc", "horizon_steps", "epsilon", "action_noise"},
 }
 OPTIONAL_KEYS = {"progress", "driver", "held_out_participants"}
 EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
@@ -187,23 +196,74 @@ class ExploringPlanner(FixedSetPlanner):
 
     def plan(self, tensordict: TensorDictBase) -> Plan:
         plan = super().plan(tensordict)
-        n, k = plan.index.shape[0], len(self.candidates)
-        explore = torch.rand(n, generator=self.g) < self.epsilon
-        other = torch.randint(k, (n,), generator=self.g)
-        noise = torch.randn(n, keys.ACTION_DIM, generator=self.g) * torch.tensor(
-            [1.0, 1.0, 1.0, 0.1]
+        index, action = explore(
+            plan.index, self.candidates, self.epsilon, self.action_noise, self.g
         )
-        index = torch.where(explore.to(plan.index.device), other.to(plan.index.device), plan.index)
-        action = self.candidates[index] + self.action_noise * noise.to(self.candidates.device)
         return Plan(action, index, plan.costs, plan.forecast)
 
 
-def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPolicy:
-    """The learned controller of ``cfg['mpc']`` with exploration and no safety monitor."""
+def explore(
+    index: torch.Tensor,
+    candidates: torch.Tensor,
+    epsilon: float,
+    action_noise: float,
+    generator: torch.Generator,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The executed candidate (B,) and action (B, 4) for the planner's choice ``index`` (B,):
+    with probability ``epsilon`` a uniformly random candidate instead, plus Gaussian noise of
+    std ``action_noise`` m/s (0.1x of it, in rad per step, on yaw)."""
+    n, k = index.shape[0], len(candidates)
+    explored = torch.rand(n, generator=generator) < epsilon
+    other = torch.randint(k, (n,), generator=generator)
+    noise = torch.randn(n, keys.ACTION_DIM, generator=generator) * torch.tensor(
+        [1.0, 1.0, 1.0, 0.1]
+    )
+    index = torch.where(explored.to(index.device), other.to(index.device), index)
+    return index, candidates[index] + action_noise * noise.to(candidates.device)
+
+
+class ExploringOraclePolicy(OraclePolicy):
+    """The oracle as collection driver: its choice at every decision (Algorithm 1's timing),
+    explored as :func:`explore` does, and no safety monitor.
+
+    Example:
+        >>> from hmpc.envs import DressingConfig
+        >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=2)
+        >>> planner = OraclePlanner(env.base_env.config, 2, CandidateSet.from_config(
+        ...     mpc_recipe("recipes/mpc.yaml")["candidates"]), HapticCost(), horizon_steps=1)
+        >>> policy = ExploringOraclePolicy(planner, env.base_env, 1.0, 0.0, torch.Generator())
+        >>> env = env.append_transform(policy.make_tensordict_primer())
+        >>> env.rollout(2, policy)[keys.ACTION].shape
+        torch.Size([2, 2, 4])
+    """
+
+    def __init__(
+        self,
+        planner: OraclePlanner,
+        env: DressingEnv,
+        epsilon: float,
+        action_noise: float,
+        generator: torch.Generator,
+    ) -> None:
+        ExploringPlanner.check(epsilon, action_noise)
+        super().__init__(planner, None, env)
+        self.epsilon, self.action_noise, self.g = float(epsilon), float(action_noise), generator
+
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        sim_state = self.sim.get_state()[self.rows]
+        plan = self.planner.plan_from_state(sim_state, list(self.sim.participants[self.rows]))
+        candidates = self.planner.candidates.to(plan.index.device)
+        return explore(plan.index, candidates, self.epsilon, self.action_noise, self.g)[1]
+
+
+def _decision_recipe(cfg: dict[str, Any], driver: str) -> dict[str, Any]:
+    """``cfg['mpc']``, checked for what a driver that explores the fixed set needs."""
     recipe = mpc_recipe(cfg["mpc"])
     if recipe["planner"] != "fixed_set":
         raise UserError(
-            f"collect: driver mpc explores the fixed candidate set; {cfg['mpc']} has "
+            f"collect: driver {driver} explores the fixed candidate set; {cfg['mpc']} has "
             f"planner {recipe['planner']!r}, not 'fixed_set'"
         )
     if recipe["replan_every"] != keys.STEPS_PER_DECISION:
@@ -211,6 +271,12 @@ def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPoli
             f"collect: the dataset holds each action for {keys.STEPS_PER_DECISION} steps; "
             f"{cfg['mpc']} replans every {recipe['replan_every']}"
         )
+    return recipe
+
+
+def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPolicy:
+    """The learned controller of ``cfg['mpc']`` with exploration and no safety monitor."""
+    recipe = _decision_recipe(cfg, "mpc")
     model = load_model(cfg["checkpoints"])
     env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]), cfg["horizon_steps"])
     planner = ExploringPlanner(
@@ -221,6 +287,23 @@ def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPoli
         generator,
     )
     return HapticMPCPolicy(planner, safety=None, replan_every=keys.STEPS_PER_DECISION)
+
+
+def oracle_driver(
+    cfg: dict[str, Any], env: DressingEnv, generator: torch.Generator
+) -> ExploringOraclePolicy:
+    """The oracle of ``cfg['mpc']`` (cost, candidates; the horizon ``cfg['horizon_steps']``)
+    driving ``env`` with exploration; its shadow stops at the recipe's safety force."""
+    recipe = _decision_recipe(cfg, "oracle")
+    shadow = dataclasses.replace(env.config, force_limit=float(recipe["safety"]["max_force"]))
+    planner = OraclePlanner(
+        shadow,
+        env.batch_size[0],
+        CandidateSet.from_config(recipe["candidates"]),
+        HapticCost.from_config(recipe["cost"]),
+        cfg["horizon_steps"],
+    )
+    return ExploringOraclePolicy(planner, env, cfg["epsilon"], cfg["action_noise"], generator)
 
 
 def held_out_participants(cfg: dict[str, Any]) -> list[Anthropometry]:
@@ -260,9 +343,14 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     if driver == "random":
         candidates = CandidateSet.from_config(cfg["candidates"]).actions
         policy = RandomDecisionPolicy(candidates, cfg, generator)
-    else:
+    elif driver == "mpc":
         policy = mpc_driver(cfg, generator)
-    env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
+    if driver == "oracle":  # it plans on the env it drives, so the env comes first
+        env = make_env(env_cfg, None, n, seed=seed, device=cfg["device"])
+        policy = oracle_driver(cfg, env.base_env, generator)
+        env.append_transform(policy.make_tensordict_primer())
+    else:
+        env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
     env.append_transform(FixedLengthTrials())
     actor = policy
     if cfg["guard"] is not None:
@@ -383,7 +471,7 @@ def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
         _guard(cfg["guard"], env_cfg)
     if cfg.get("env", {}).get("randomize_participant", True) is not True:
         raise UserError("collect.env.randomize_participant must stay true: every trial a new arm")
-    if driver == "mpc":
+    if driver in ("mpc", "oracle"):
         if not (isinstance(cfg["horizon_steps"], int) and cfg["horizon_steps"] >= 1):
             raise UserError(f"collect.horizon_steps must be an int >= 1: {cfg['horizon_steps']!r}")
         ExploringPlanner.check(cfg["epsilon"], cfg["action_noise"])
