@@ -21,6 +21,7 @@ guard:                    # hmpc.data.guard.ExplorationGuard (null: unguarded ra
   retreat_speed: 0.1      # m/s, away from the snag or the arm
   margin: 0.05            # m inside the env's workspace box: no outward motion
 env:                      # hmpc.envs.DressingConfig fields
+  scenario: random        # random starts in front of the fist; full_arm | catch: those starts
   force_limit: 20.0       # N: collection keeps forces past the controller's 10 N stop
   pose_jitter: 0.01
   max_steps: 100000       # trials end after `steps`, not by truncation

@@ -20,7 +20,8 @@ horizon_steps: 20         # H_p (0.2 s)
 epsilon: 0.2              # share of decisions that take a uniformly random candidate
 action_noise: 0.01        # m/s std added to every executed action (0.1x of it on yaw, rad/step)
 guard: {from: recipes/collect.yaml}   # the same exploration guard as random collection
-env:                      # hmpc.envs.DressingConfig fields (scenario random: random starts)
+env:                      # hmpc.envs.DressingConfig fields
+  scenario: random        # random starts in front of the fist; full_arm | catch: those starts
   force_limit: 20.0       # N: collection keeps forces past the controller's 10 N stop
   pose_jitter: 0.01
   max_steps: 100000       # trials end after `steps`, not by truncation

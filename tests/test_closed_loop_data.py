@@ -160,6 +160,9 @@ def test_collection_refuses_fixed_arms_and_bad_keys(mpc_cfg):
         check_collect_config(bad)
     with pytest.raises(UserError, match="candidate_fraction"):
         check_collect_config({**mpc_cfg, "candidate_fraction": 0.5})  # the random driver's
+    # A DAgger round may start where the controller fails: the start is a recipe key.
+    full_arm = load_recipe("recipes/collect_mpc.yaml", {"env.scenario": "full_arm"})
+    assert check_collect_config(full_arm)["env"]["scenario"] == "full_arm"
     missing = {k: v for k, v in mpc_cfg.items() if k != "epsilon"}
     with pytest.raises(UserError, match="missing"):
         check_collect_config(missing)
