@@ -10,7 +10,8 @@ out_dir: data/dressing_oracle
 trials: 64
 trials_per_chunk: 8       # trials simulated together; the oracle's shadow holds 28x as many
 workers: 2                # processes (one per core)
-steps: 800                # 8 s per trial: from 15 cm before the fist to past the elbow
+steps: 600                # 6 s, as the other collections (aggregated data share one length):
+                          # from 15 cm before the fist to the turn at the elbow
 seed: 300000              # away from the random and MPC collections' seeds
 device: cpu
 progress: true
