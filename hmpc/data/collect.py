@@ -252,8 +252,7 @@ class ExploringOraclePolicy(OraclePolicy):
     def decide(
         self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
     ) -> torch.Tensor:
-        sim_state = self.sim.get_state()[self.rows]
-        plan = self.planner.plan_from_state(sim_state, list(self.sim.participants[self.rows]))
+        plan = self.plan_now()
         candidates = self.planner.candidates.to(plan.index.device)
         return explore(plan.index, candidates, self.epsilon, self.action_noise, self.g)[1]
 
@@ -340,16 +339,16 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     )
     generator = torch.Generator().manual_seed(seed)
     driver = cfg.get("driver", "random")
-    if driver == "random":
-        candidates = CandidateSet.from_config(cfg["candidates"]).actions
-        policy = RandomDecisionPolicy(candidates, cfg, generator)
-    elif driver == "mpc":
-        policy = mpc_driver(cfg, generator)
     if driver == "oracle":  # it plans on the env it drives, so the env comes first
         env = make_env(env_cfg, None, n, seed=seed, device=cfg["device"])
         policy = oracle_driver(cfg, env.base_env, generator)
         env.append_transform(policy.make_tensordict_primer())
     else:
+        if driver == "random":
+            candidates = CandidateSet.from_config(cfg["candidates"]).actions
+            policy = RandomDecisionPolicy(candidates, cfg, generator)
+        else:
+            policy = mpc_driver(cfg, generator)
         env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
     env.append_transform(FixedLengthTrials())
     actor = policy

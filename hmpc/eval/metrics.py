@@ -201,10 +201,12 @@ def constant_velocity(x_t: torch.Tensor, x_prev: torch.Tensor, horizon: int) -> 
 
 
 def predictor_metrics(
-    predictor: MeasurementPredictor, test: TensorDictBase
+    predictor: MeasurementPredictor, test: TensorDictBase, steps: TensorDictBase | None = None
 ) -> tuple[dict, torch.Tensor]:
-    """RMSE per channel group and horizon for G and baselines; also G's output (N, J, 20, 13)."""
-    steps = decision_steps(test, predictor.horizon)
+    """RMSE per channel group and horizon for G and baselines; also G's output (N, J, 20, 13).
+    ``steps``: ``decision_steps(test, predictor.horizon)`` where the caller has it already."""
+    if steps is None:
+        steps = decision_steps(test, predictor.horizon)
     pred = run_predictor(predictor, steps)
     truth = steps[TARGET_MEASUREMENTS]
     x_t = steps[MEASUREMENT]
@@ -365,12 +367,11 @@ def evaluate(
     if "predictor" in models:
         splits = tests["predictor"]
         test = dataset[splits[split]]
+        steps = decision_steps(test, models["predictor"].horizon)
         skipped = check_skipped_share(
-            decision_steps(test, models["predictor"].horizon),
-            MAX_SKIPPED_SHARE,
-            f"the {split} trials of the dataset",
+            steps, MAX_SKIPPED_SHARE, f"the {split} trials of the dataset"
         )
-        scores, pred = predictor_metrics(models["predictor"], test)
+        scores, pred = predictor_metrics(models["predictor"], test, steps)
         results["predictor"] = scores
         results["predictor_skipped_block_share"] = skipped
         results["targets"]["predictor_force_rmse_0.2s"] = _target(

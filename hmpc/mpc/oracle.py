@@ -153,5 +153,9 @@ class OraclePolicy(DecisionPolicy):
     def decide(
         self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
     ) -> torch.Tensor:
+        return self.plan_now().action
+
+    def plan_now(self) -> OraclePlan:
+        """The oracle's plan for the envs it drives, from their true state now."""
         state = self.sim.get_state()[self.rows]
-        return self.planner.plan_from_state(state, list(self.sim.participants[self.rows])).action
+        return self.planner.plan_from_state(state, list(self.sim.participants[self.rows]))
