@@ -15,7 +15,8 @@ static inline void project(int B, float *a0, float *a1, float *a2, float *q0, fl
                            float *q2, const float *wa, const float *wq, const float *inv_denom,
                            const float *re) {
     /* a != q and components B apart: none of these ranges overlap. (`restrict` here made
-     * gcc 12 give up vectorising: "no vectype for stmt".) */
+     * gcc 12 give up vectorising: "no vectype for stmt"; the selects below vectorise only
+     * with -fno-trapping-math, native.py.) */
 #pragma GCC ivdep
     for (int b = 0; b < B; ++b) {
         const float d0 = q0[b] - a0[b], d1 = q1[b] - a1[b], d2 = q2[b] - a2[b];

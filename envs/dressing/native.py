@@ -18,7 +18,10 @@ from pathlib import Path
 import torch
 
 SOURCE = Path(__file__).with_name("cloth_kernels.c")
-# -fno-math-errno lets sqrtf vectorise; no -ffast-math: NaN must stay NaN for divergence checks.
+# -fno-math-errno lets sqrtf vectorise, and -fno-trapping-math the selects (`l2 > eps ? l2 : eps`:
+# an ordered compare may raise FE_INVALID, so with trapping math gcc keeps every constraint and
+# capsule loop scalar, ~4x slower; results are bit-identical). No -ffast-math: NaN must stay NaN
+# for the divergence checks, and no reassociation keeps the torch reference comparable.
 FLAGS = (
     "-O3",
     "-march=native",
@@ -26,6 +29,7 @@ FLAGS = (
     "-fPIC",
     "-shared",
     "-fno-math-errno",
+    "-fno-trapping-math",
     "-mprefer-vector-width=512",
 )
 
