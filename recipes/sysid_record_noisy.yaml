@@ -1,10 +1,10 @@
 # Recordings WITH the robot's velocity noise (0.8 mm/s), for the recovery proof under noise
 # (docs/sysid.md, "noisy recordings"): as recipes/sysid_record.yaml, but the noise makes each
-# replay differ from its recording, so a fit on few trials over-fits the noise. Eight fit trials
-# (the three of sysid_record.yaml and five more starts and directions); the same held-out pair.
-# `hmpc sysid-record recipes/sysid_record_noisy.yaml`, then `hmpc sysid recipes/sysid.yaml
-# --set trials=data/sysid_noisy8/fit --set heldout=data/sysid_noisy8/heldout ...`.
-out_dir: data/sysid_noisy8
+# replay differ from its recording, so a fit on few trials over-fits the noise. Sixteen fit
+# trials (the three of sysid_record.yaml and thirteen more starts, directions and yaw turns);
+# the same held-out pair. `hmpc sysid-record recipes/sysid_record_noisy.yaml`, then `hmpc sysid
+# recipes/sysid.yaml --set trials=data/sysid_noisy16/fit --set heldout=data/sysid_noisy16/heldout ...`.
+out_dir: data/sysid_noisy16
 seed: 0
 device: cpu
 ft_noise: {force: 0.02, torque: 0.002}   # N, N m: std of white F/T sensor noise on the recording
@@ -28,6 +28,14 @@ sets:
     - {start: full_arm, offset: [0.0, 0.01, 0.0], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.05, 0.0], 0.8]]}
     - {start: full_arm, offset: [0.0, -0.01, 0.0], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, 0.0, 0.0, 0.0], 0.8]]}
     - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.1, 0.0, 0.08, 0.0], 0.8]]}
+    - {start: full_arm, offset: [0.0, 0.0, 0.01], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, 0.0, 0.005], 0.8]]}
+    - {start: catch, offset: [0.0, 0.01, 0.01], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, 0.03, -0.005], 0.8]]}
+    - {start: catch, offset: [0.0, 0.0, 0.01], segments: [[[0.15, 0.0, 0.0, 0.0], 1.0], [[0.15, 0.02, 0.0, 0.0], 0.6]]}
+    - {start: full_arm, offset: [0.0, -0.01, 0.01], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, -0.02, -0.04, 0.0], 0.8]]}
+    - {start: catch, offset: [0.0, -0.01, 0.0], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.1, 0.0, 0.0, 0.01], 0.8]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.2, 0.0, -0.03, -0.005], 0.8]]}
+    - {start: catch, offset: [0.0, 0.02, 0.0], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, -0.02, 0.06, 0.0], 0.8]]}
+    - {start: full_arm, offset: [0.0, 0.0, -0.01], segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.02, 0.02, 0.0], 0.8]]}
   heldout:
     - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, 0.0, 0.03, 0.0], 0.8]]}
     - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.08, 0.0], 0.8]]}

@@ -98,6 +98,7 @@ def test_shipped_recipes_are_valid(monkeypatch):
         ({"env": {"velocity_noise": 0.001}}, "velocity_noise must be 0"),
         ({"env": {"velocity_noise": 0.0, "pose_jitter": 0.01}}, "draws nothing"),
         ({"wandb": {"mode": "cloud"}}, "wandb.mode"),
+        ({"replay": "actions"}, "replay must be one of"),
     ],
 )
 def test_bad_sysid_recipe_names_the_problem(tmp_path, changes, message):
@@ -233,11 +234,31 @@ def test_replay_reproduces_a_noise_free_recording_and_tells_garments_apart(tmp_p
     assert difference > 1e-3  # the other garment's F/T differs
 
 
+def test_path_replay_follows_a_recording_with_velocity_noise_where_the_commands_drift(tmp_path):
+    # The robot's compliance moves the gripper off its commands; a replay of the commands
+    # then misses the recorded path (and its F/T), a replay of the recorded path does not.
+    hidden = {"areal_density": 0.24}
+    trials = load_trials(_record_small(tmp_path, hidden, noise=0.002))
+    env = make_replay_env(DressingConfig(scenario="catch"), batch=1)
+    recorded = trials[keys.MEASUREMENT][0]
+    errors = {}
+    for mode in ("path", "command"):
+        simulated, diverged = replay(env, [GarmentConfig(**hidden)], trials, mode)
+        assert not diverged.any()
+        errors[mode] = {
+            c: (simulated[0, 0, :, sl] - recorded[:, sl]).abs().max().item()
+            for c, sl in (("pos", keys.POS), ("force", keys.FORCE))
+        }
+    assert errors["path"]["pos"] < 1e-6 < 1e-4 < errors["command"]["pos"]
+    assert errors["path"]["force"] < 1e-4
+    assert errors["command"]["force"] > 10 * errors["path"]["force"]
+
+
 # --- the CMA-ES loop, with a cheap stand-in for the simulator ----------------------------------
 class QuadraticReplayer:
     """Scores garments by their squared distance to a target friction and stiffness."""
 
-    def __init__(self, config: DressingConfig, device: str = "cpu") -> None:
+    def __init__(self, config: DressingConfig, device: str = "cpu", mode: str = "path") -> None:
         self.config = config
 
     def score(self, garments, trials, weights):

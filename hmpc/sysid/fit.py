@@ -42,6 +42,7 @@ from hmpc.eval.rollout import env_config
 from hmpc.sysid.params import ParameterSpace
 from hmpc.sysid.replay import (
     CHANNELS,
+    REPLAYS,
     channel_errors,
     load_trials,
     make_replay_env,
@@ -64,9 +65,12 @@ SYSID_KEYS = {
     "env",
     "wandb",
     "landscape_points",
+    "replay",
 }
 # What a resumed run must share with the run that wrote the state.
-RUN_IDENTITY = ("trials", "population", "sigma0", "seed", "weights", "parameters", "env")
+RUN_IDENTITY = (
+    "trials", "population", "sigma0", "seed", "weights", "parameters", "env", "replay"
+)  # fmt: skip
 WANDB_KEYS = {"mode", "project"}
 
 
@@ -96,6 +100,9 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
             raise UserError(f"sysid.weights.{name} must be a number >= 0, got {w!r}")
     if not any(w > 0 for w in weights.values()):
         raise UserError("sysid.weights: at least one channel needs a weight > 0")
+    cfg["replay"] = cfg.get("replay", "path")  # named in the run's identity either way
+    if cfg["replay"] not in REPLAYS:
+        raise UserError(f"sysid.replay must be one of {list(REPLAYS)}, got {cfg['replay']!r}")
     unknown = set(cfg.get("wandb", {})) - WANDB_KEYS
     if unknown:
         raise UserError(f"sysid.wandb: unknown key(s) {sorted(unknown)}")
@@ -117,10 +124,11 @@ def replay_config(cfg: Mapping[str, Any]) -> DressingConfig:
 
 
 class Replayer:
-    """Replays recorded trials for lists of garments; one env per batch size, kept."""
+    """Replays recorded trials for lists of garments (``mode``: `hmpc.sysid.replay.REPLAYS`);
+    one env per batch size, kept."""
 
-    def __init__(self, config: DressingConfig, device: str = "cpu") -> None:
-        self.config, self.device = config, device
+    def __init__(self, config: DressingConfig, device: str = "cpu", mode: str = "path") -> None:
+        self.config, self.device, self.mode = config, device, mode
         self._envs: dict[int, DressingEnv] = {}
 
     def __call__(
@@ -129,7 +137,7 @@ class Replayer:
         batch = len(garments) * trials.batch_size[0]
         if batch not in self._envs:
             self._envs[batch] = make_replay_env(self.config, batch, self.device)
-        return replay(self._envs[batch], garments, trials)
+        return replay(self._envs[batch], garments, trials, self.mode)
 
     def score(
         self, garments: Sequence[GarmentConfig], trials: TensorDict, weights: Mapping[str, float]
@@ -169,7 +177,7 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
     base = config.garment
     weights = cfg.get("weights", {"force": 1.0})
     trials = load_trials(cfg["trials"])
-    replayer = Replayer(config, cfg.get("device", "cpu"))
+    replayer = Replayer(config, cfg.get("device", "cpu"), cfg.get("replay", "path"))
     x0 = space.to_unit(space.values_of(base, base))
     if ((x0 < 0) | (x0 > 1)).any():
         bad = [n for n, x in zip(space.names, x0, strict=True) if not 0 <= x <= 1]

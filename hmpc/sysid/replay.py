@@ -9,6 +9,11 @@ gripper's start; ``action[:, t]`` follows ``measurement[:, t]``.
 :func:`replay` runs every (garment, trial) pair in ONE batched env: env ``g * N + n`` wears
 garment ``g`` and replays trial ``n`` from its recorded start, open loop, with no velocity noise.
 
+What drives the replayed gripper (:func:`replay_actions`): ``path`` (the default) moves it
+along the recorded positions and yaw, i.e. the motion the robot executed, which its commands
+only approximate (a robot's compliance; the env's ``velocity_noise``); ``command`` replays the
+recorded actions themselves, exact only for a recording without velocity noise.
+
 Example:
     >>> import torch
     >>> from tensordict import TensorDict
@@ -39,6 +44,7 @@ from hmpc.envs.dressing.garment import GarmentConfig
 
 CHANNELS = {"force": keys.FORCE, "torque": keys.TORQUE}  # the F/T channels a fit may weigh
 START_YAW_TOLERANCE = 1e-6  # rad: the env starts every trial at yaw 0
+REPLAYS = ("path", "command")  # what drives a replay's gripper (module doc)
 
 
 def load_trials(path: str | Path) -> TensorDict:
@@ -74,6 +80,28 @@ def check_trials(trials: TensorDict, where: str) -> None:
         raise UserError(f"{where}: every trial must start at yaw 0 (the env's start)")
 
 
+def replay_actions(trials: TensorDict, mode: str) -> torch.Tensor:
+    """(N, T, 4) actions a replay applies (module doc); ``path``: action t moves the gripper
+    from reading t's position and yaw to reading t + 1's (the last action repeats the one
+    before: nothing reads its result).
+
+    Example:
+        >>> meas = torch.zeros(1, 3, 13)
+        >>> meas[0, :, 0] = torch.tensor([0.0, 0.001, 0.003])
+        >>> trials = TensorDict({keys.MEASUREMENT: meas, keys.ACTION: torch.zeros(1, 3, 4)}, [1])
+        >>> replay_actions(trials, "path")[0, :, 0]
+        tensor([0.1000, 0.2000, 0.2000])
+    """
+    if mode == "command":
+        return trials[keys.ACTION]
+    if mode != "path":
+        raise UserError(f"unknown replay {mode!r}; expected one of {list(REPLAYS)}")
+    meas = trials[keys.MEASUREMENT]
+    delta = meas[:, 1:] - meas[:, :-1]
+    moves = torch.cat([delta[..., keys.POS] / keys.CONTROL_DT, delta[..., keys.YAW]], -1)
+    return torch.cat([moves, moves[:, -1:]], 1)
+
+
 def make_replay_env(config: DressingConfig, batch: int, device: str = "cpu") -> DressingEnv:
     """The env a replay steps: ``config`` without velocity noise (open loop means the same
     gripper path for every garment)."""
@@ -81,12 +109,13 @@ def make_replay_env(config: DressingConfig, batch: int, device: str = "cpu") -> 
 
 
 def replay(
-    env: DressingEnv, garments: Sequence[GarmentConfig], trials: TensorDict
+    env: DressingEnv, garments: Sequence[GarmentConfig], trials: TensorDict, mode: str = "path"
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Replays every trial with every garment: measurements (G, N, T, 13) and sim_error (G, N).
 
     ``env`` must have batch ``G * N``; its participant is every trial's arm. The rows repeat
-    the recorded layout: row 0 is the reset reading, row t + 1 the result of ``action[:, t]``.
+    the recorded layout: row 0 is the reset reading, row t + 1 the result of action t
+    (:func:`replay_actions` of ``mode``).
     """
     n_g, (n, t) = len(garments), trials[keys.MEASUREMENT].shape[:2]
     batch = n_g * n
@@ -96,7 +125,8 @@ def replay(
         raise ValueError("replay needs an env without velocity noise (make_replay_env)")
     env.set_garments([g for g in garments for _ in range(n)])
     starts = trials[keys.MEASUREMENT][:, 0, keys.POS].repeat(n_g, 1)
-    out, _, error = run_open_loop(env, starts, trials[keys.ACTION].repeat(n_g, 1, 1))
+    actions = replay_actions(trials, mode).repeat(n_g, 1, 1)
+    out, _, error = run_open_loop(env, starts, actions)
     return out.reshape(n_g, n, t, -1), error.reshape(n_g, n)
 
 
@@ -147,7 +177,9 @@ __all__ = [
     "check_trials",
     "load_trials",
     "make_replay_env",
+    "REPLAYS",
     "replay",
+    "replay_actions",
     "run_open_loop",
     "weighted_loss",
 ]
