@@ -1,6 +1,7 @@
 # Recordings WITH the robot's velocity noise (0.8 mm/s), for the recovery proof under noise
-# (docs/sysid.md, "noisy recordings"): as recipes/sysid_record.yaml, but the noise makes each
-# replay differ from its recording, so a fit on few trials over-fits the noise. Sixteen fit
+# (docs/sysid.md, "noisy recordings"): as recipes/sysid_record.yaml, but the noise moves the
+# gripper off its commands (a fit's `replay: path` follows the recorded motion; `replay:
+# command` does not, and a fit on few trials then over-fits the noise). Sixteen fit
 # trials (the three of sysid_record.yaml and thirteen more starts, directions and yaw turns);
 # the same held-out pair. `hmpc sysid-record recipes/sysid_record_noisy.yaml`, then `hmpc sysid
 # recipes/sysid.yaml --set trials=data/sysid_noisy16/fit --set heldout=data/sysid_noisy16/heldout ...`.
