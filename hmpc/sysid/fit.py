@@ -177,7 +177,7 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
     base = config.garment
     weights = cfg.get("weights", {"force": 1.0})
     trials = load_trials(cfg["trials"])
-    replayer = Replayer(config, cfg.get("device", "cpu"), cfg.get("replay", "path"))
+    replayer = Replayer(config, cfg.get("device", "cpu"), cfg["replay"])
     x0 = space.to_unit(space.values_of(base, base))
     if ((x0 < 0) | (x0 > 1)).any():
         bad = [n for n, x in zip(space.names, x0, strict=True) if not 0 <= x <= 1]
