@@ -30,6 +30,11 @@ candidates:               # 7 directions x 4 yaw steps = 28 (table in hmpc/mpc/c
     along_upper_arm: [0.0, 1.0, 0.0]
   yaw_steps: [-0.01, 0.0, 0.01, 0.02]   # rad per 10 ms step; > 0 turns the opening to +Y
 
+clearance:                # keeps the gripper off the arm (hmpc/mpc/clearance.py; not in the paper's
+                          # J): reads the env's arm_clearance / arm_normal; null: off
+  min_distance: 0.03      # m, gripper to skin at the end of a held action (a collision: < 0.02)
+  weight: 1.0e+5          # cost per metre below it: above any J, so a clear candidate always wins
+
 cem:                      # torchrl CEMPlanner; one decision = one held action of horizon_steps
   planning_horizon: 1     # decisions per imagined rollout
   optim_steps: 5

@@ -11,6 +11,7 @@ seed: 1                       # pycma's (>= 1)
 device: cpu
 progress: true
 weights: {force: 1.0, torque: 100.0}   # per channel, on the MSE in N^2 and (N m)^2
+loss_window_s: 0.01           # the loss compares means over windows this long (0.01: every step)
 replay: path                  # the gripper follows the recorded positions and yaw (what the robot
                               # did); command: the recorded actions (exact without velocity noise)
 # GarmentConfig material fields (envs/dressing/garment.py MATERIAL_FIELDS): bounds, scale

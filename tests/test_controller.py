@@ -27,7 +27,9 @@ def monitor() -> SafetyMonitor:
 
 
 def fixed_set_controller(model, batch_size: int = 1) -> HapticMPCController:
-    return HapticMPCController.from_recipe(RECIPE_PATH, model=model, batch_size=batch_size)
+    # The fake measurements here have no arm: the clearance constraint has its own tests.
+    settings = {**recipe(), "clearance": None}
+    return HapticMPCController.from_recipe(settings, model=model, batch_size=batch_size)
 
 
 class AdversarialPlanner(MPCPlannerBase):
@@ -89,7 +91,9 @@ def test_controller_runs_the_sampling_planners(name):
     settings = recipe()
     settings["planner"] = name
     controller = HapticMPCController.from_recipe(settings, model=CatchModel(), batch_size=2)
-    actions = torch.stack([controller.step(measurement_at((0, 0, 0.2), 2)) for _ in range(21)])
+    arm = {"arm_clearance": torch.full((2, 1), 0.2), "arm_normal": torch.tensor([[0.0, 0, 1]] * 2)}
+    x = measurement_at((0, 0, 0.2), 2)
+    actions = torch.stack([controller.step(x, **arm) for _ in range(21)])
     assert controller.decisions == 2
     assert not controller.env.advance_estimator  # one decision per rollout: nothing to chain
     assert controller.env.action_spec.is_in(actions)

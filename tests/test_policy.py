@@ -46,6 +46,7 @@ def _algorithm_1_by_hand(policy: HapticMPCPolicy, steps: int) -> torch.Tensor:
             _, state = model.estimate(x, state)
             if t % policy.replan_every == 0:
                 view = TensorDict({keys.MEASUREMENT: x, keys.MODEL_STATE: state}, [2])
+                view.update(td.select(keys.ARM_CLEARANCE, keys.ARM_NORMAL))  # the clearance
                 plan = plan_decision(policy.planner, view)
                 state = model.commit(state, plan.forecast, plan.index)
                 held = policy.env.action_spec.project(plan.action)
@@ -135,6 +136,8 @@ def test_several_batch_dims_act_as_one_flat_batch():
     flat = policy.initial_state(2)
     flat[keys.MEASUREMENT] = torch.tensor([[0.0] * 13, [0.05] + [0.0] * 12])
     flat[keys.IS_INIT] = torch.ones(2, 1, dtype=torch.bool)
+    flat[keys.ARM_CLEARANCE] = torch.tensor([[0.2], [0.025]])  # env 1 close: the constraint acts
+    flat[keys.ARM_NORMAL] = torch.tensor([[0.0, 0.0, 1.0]] * 2)
     nested = policy(flat.clone().reshape(2, 1))
     expected = policy(flat.clone())
     assert nested.batch_size == (2, 1)

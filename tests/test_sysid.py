@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from tensordict import TensorDict
 
 from hmpc import keys
 from hmpc.cli import main
@@ -21,7 +22,7 @@ from hmpc.sysid import fit as fit_module
 from hmpc.sysid.convert import COLUMNS, convert_log, read_log, resample
 from hmpc.sysid.params import Parameter, ParameterSpace
 from hmpc.sysid.record import record, scripted_actions
-from hmpc.sysid.replay import load_trials, make_replay_env, replay
+from hmpc.sysid.replay import channel_errors, load_trials, make_replay_env, replay
 
 ROOT = Path(__file__).parents[1]
 SPACE = {
@@ -99,6 +100,8 @@ def test_shipped_recipes_are_valid(monkeypatch):
         ({"env": {"velocity_noise": 0.0, "pose_jitter": 0.01}}, "draws nothing"),
         ({"wandb": {"mode": "cloud"}}, "wandb.mode"),
         ({"replay": "actions"}, "replay must be one of"),
+        ({"loss_window_s": 0.015}, "loss_window_s must be a multiple of the 0.01 s step"),
+        ({"loss_window_s": 0.0}, "loss_window_s must be a multiple"),
     ],
 )
 def test_bad_sysid_recipe_names_the_problem(tmp_path, changes, message):
@@ -219,6 +222,43 @@ def _record_small(tmp_path: Path, garment: dict, noise: float = 0.0) -> Path:
     }
     record(recipe)
     return tmp_path / "data" / "fit"
+
+
+def test_windowed_errors_compare_force_levels_not_the_timing_of_each_slip():
+    recorded = torch.zeros(1, 40, 13)
+    recorded[0, 5, keys.FORCE] = 1.0  # a slip at step 5
+    simulated = torch.zeros(2, 1, 40, 13)
+    simulated[0, 0, 6, keys.FORCE] = 1.0  # the same slip one step later
+    simulated[1, 0, :, keys.FORCE] = 0.5  # no slip but a wrong level throughout
+    per_step = channel_errors(simulated, recorded)["force"]
+    windowed = channel_errors(simulated, recorded, window=20)["force"]
+    # Per step the late slip scores 0.22 N, almost half the 0.5 N offset's error; over 0.2 s
+    # windows it is the same force (0) and only the wrong level counts.
+    assert per_step.tolist() == pytest.approx([math.sqrt(2 / 40), 0.5], abs=1e-3)
+    assert windowed.tolist() == pytest.approx([0.0, math.sqrt((0.45**2 + 0.5**2) / 2)])
+    with pytest.raises(ValueError, match="window must lie in"):
+        channel_errors(simulated, recorded, window=41)
+
+
+def test_the_fit_minimises_the_windowed_loss_but_reports_per_step_errors():
+    class ShiftedReplayer(fit_module.Replayer):
+        def __call__(self, garments, trials):
+            simulated = trials[keys.MEASUREMENT].expand(len(garments), -1, -1, -1).clone()
+            simulated[0] = simulated[0].roll(1, dims=1)  # garment 0: the same, a step late
+            return simulated, torch.zeros(len(garments), trials.batch_size[0], dtype=torch.bool)
+
+    t = torch.arange(40.0)
+    measurement = torch.zeros(1, 40, 13)
+    measurement[0, :, keys.FORCE] = torch.sin(t / 3)[:, None]
+    trials = TensorDict({keys.MEASUREMENT: measurement}, batch_size=[1])
+    config = DressingConfig(scenario="catch")
+    per_step = ShiftedReplayer(config).score([GarmentConfig()] * 2, trials, {"force": 1.0})
+    windowed = ShiftedReplayer(config, loss_window=20).score(
+        [GarmentConfig()] * 2, trials, {"force": 1.0}
+    )
+    assert per_step["force_rmse"].tolist() == windowed["force_rmse"].tolist()  # per step
+    assert per_step["loss"][0] == pytest.approx(per_step["force_rmse"][0] ** 2)
+    assert windowed["loss"][0] < 0.1 * per_step["loss"][0] and windowed["loss"][1] == 0
 
 
 def test_replay_reproduces_a_noise_free_recording_and_tells_garments_apart(tmp_path):

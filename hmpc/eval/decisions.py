@@ -146,7 +146,7 @@ class _DecisionScorer(TensorDictModuleBase):
                 view = TensorDict(
                     {keys.MEASUREMENT: x.clone(), keys.MODEL_STATE: self.states[name]},
                     batch_size=[trials],
-                )
+                ).update(td.select(keys.ARM_CLEARANCE, keys.ARM_NORMAL))  # for the clearance
                 candidates = policy.planner.candidates.expand(trials, -1, -1)
                 costs, forecast = policy.env.score(view, candidates)
                 self.states[name] = policy.model.commit(self.states[name], forecast, executed)

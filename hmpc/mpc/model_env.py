@@ -22,6 +22,9 @@ from torchrl.envs.model_based import ModelBasedEnvBase
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
+    ARM_CLEARANCE,
+    ARM_NORMAL,
+    CONTROL_DT,
     MAX_SPEED,
     MAX_YAW_STEP,
     MEAS_DIM,
@@ -30,6 +33,7 @@ from hmpc.keys import (
     STEPS_PER_DECISION,
     YAW,
 )
+from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 
 
@@ -89,6 +93,9 @@ class HapticModelEnv(ModelBasedEnvBase):
             calls). Needed only when rollouts chain several decisions (torchrl planners with
             ``planning_horizon > 1``); without it the next state keeps F's state from before
             the step, which is exact for the one decision a step scores and saves that time.
+        clearance: adds its cost for actions that bring the gripper too close to the arm; the
+            tensordict then needs ``ARM_CLEARANCE`` (*B, 1) and ``ARM_NORMAL`` (*B, 3), which
+            a step carries on (the clearance moved by the held action, the normal kept).
 
     Example:
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
@@ -109,6 +116,7 @@ class HapticModelEnv(ModelBasedEnvBase):
         horizon_steps: int = STEPS_PER_DECISION,
         advance_estimator: bool = True,
         device: torch.device | str | None = None,
+        clearance: ClearanceConstraint | None = None,
     ) -> None:
         device = torch.device(device) if device is not None else _model_device(model)
         super().__init__(world_model=model, device=device)
@@ -119,6 +127,7 @@ class HapticModelEnv(ModelBasedEnvBase):
         self.horizon_steps = horizon_steps
         self.advance_estimator = bool(advance_estimator)
         self.cost = cost.to(device)
+        self.clearance = clearance
         state = model.initial_state(1)
         self.observation_spec = Composite(
             {
@@ -127,6 +136,9 @@ class HapticModelEnv(ModelBasedEnvBase):
             },
             device=device,
         )
+        if clearance is not None:
+            for key, size in ((ARM_CLEARANCE, 1), (ARM_NORMAL, 3)):
+                self.observation_spec[key] = Unbounded(shape=(size,), device=device)
         self.action_spec = action_spec(device)
         self.reward_spec = Unbounded(shape=(1,), dtype=torch.float32, device=device)
 
@@ -139,7 +151,8 @@ class HapticModelEnv(ModelBasedEnvBase):
         """Cost of K held actions from each of the ``(*B,)`` states, in one model call.
 
         Args:
-            tensordict: ``MEASUREMENT`` (*B, 13) and ``MODEL_STATE`` (batch ``(*B,)``).
+            tensordict: ``MEASUREMENT`` (*B, 13) and ``MODEL_STATE`` (batch ``(*B,)``); with a
+                clearance constraint also ``ARM_CLEARANCE`` and ``ARM_NORMAL``.
             actions: (*B, K, 4) candidate actions.
 
         Returns:
@@ -169,7 +182,20 @@ class HapticModelEnv(ModelBasedEnvBase):
         forecast = self.model.forecast(measurement, state, actions, self.horizon_steps)
         yaw = measurement[..., YAW]  # (B, 1): the gripper's heading psi_t, for d in J
         cost = self.cost(forecast.force_map, actions, self.horizon_steps, yaw)
-        return cost.reshape(*batch, actions.shape[-2]), forecast
+        cost = cost.reshape(*batch, actions.shape[-2])
+        if self.clearance is not None:
+            clearance, normal = self._arm(tensordict)
+            cost = cost + self.clearance(clearance, normal, actions.reshape(cost.shape + (-1,)))
+        return cost, forecast
+
+    def _arm(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        missing = [k for k in (ARM_CLEARANCE, ARM_NORMAL) if k not in tensordict.keys()]
+        if missing:
+            raise KeyError(
+                f"the clearance constraint needs {missing} in the tensordict (the dressing "
+                "env's observation; a robot loop passes them to the controller's step)"
+            )
+        return tensordict.get(ARM_CLEARANCE), tensordict.get(ARM_NORMAL)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         batch = tensordict.batch_size
@@ -184,7 +210,7 @@ class HapticModelEnv(ModelBasedEnvBase):
         if self.advance_estimator:
             for j in range(self.horizon_steps):
                 _, state = self.model.estimate(predicted[:, j], state)
-        return TensorDict(
+        out = TensorDict(
             {
                 MEASUREMENT: predicted[:, -1].reshape(*batch, MEAS_DIM),
                 MODEL_STATE: state.reshape(batch),
@@ -193,12 +219,19 @@ class HapticModelEnv(ModelBasedEnvBase):
             batch_size=batch,
             device=self.device,
         )
+        if self.clearance is not None:
+            clearance, normal = self._arm(tensordict)
+            moved = clearance + self.horizon_steps * CONTROL_DT * torch.linalg.vecdot(
+                action[..., :3], normal
+            ).unsqueeze(-1)
+            out.update({ARM_CLEARANCE: moved, ARM_NORMAL: normal})
+        return out
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         # A fresh trial: zero (tared) measurement and the model's initial recurrent state.
         batch = tensordict.batch_size if tensordict is not None else self.batch_size
         n = batch.numel()
-        return TensorDict(
+        out = TensorDict(
             {
                 MEASUREMENT: torch.zeros(*batch, MEAS_DIM, device=self.device),
                 MODEL_STATE: self.model.initial_state(n).reshape(batch),
@@ -206,3 +239,7 @@ class HapticModelEnv(ModelBasedEnvBase):
             batch_size=batch,
             device=self.device,
         )
+        if self.clearance is not None and tensordict is not None:
+            # Where the arm is comes from outside (the dressing env); a reset keeps it.
+            out.update(tensordict.select(ARM_CLEARANCE, ARM_NORMAL, strict=False))
+        return out

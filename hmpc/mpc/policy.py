@@ -21,7 +21,8 @@ Usage from a robot loop (B = 1; ``robot`` stands for your driver), through
     controller.reset()
     while True:
         x = robot.read_measurement()        # (13,): pos, vel, yaw, tared F/T, torso frame
-        action = controller.step(x)         # (4,): vx, vy, vz [m/s], d_yaw [rad / 10 ms]
+        c, n = robot.arm_clearance()        # (1,) m and (3,): gripper to skin, skin normal
+        action = controller.step(x, arm_clearance=c, arm_normal=n)  # (4,): vx, vy, vz, d_yaw
         if controller.stopped.any():        # the monitor tripped: action is zero, latched
             robot.halt()
             break
@@ -46,6 +47,8 @@ from hmpc.config import UserError, load_recipe
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
+    ARM_CLEARANCE,
+    ARM_NORMAL,
     CANDIDATE_COST,
     CANDIDATE_INDEX,
     DECIDED,
@@ -61,12 +64,15 @@ from hmpc.keys import (
     STOPPED,
 )
 from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
 from hmpc.mpc.safety import SafetyMonitor
 
-_RECIPE_SECTIONS = ("planner", "horizon_steps", "replan_every", "cost", "candidates", "safety")
+_RECIPE_SECTIONS = (
+    "planner", "horizon_steps", "replan_every", "cost", "candidates", "clearance", "safety"
+)  # fmt: skip
 
 
 def mpc_recipe(recipe: Mapping | str | Path) -> dict:
@@ -257,12 +263,14 @@ class HapticMPCPolicy(DecisionPolicy):
             raise TypeError(f"planner must plan on a HapticModelEnv, got {type(planner.env)}")
         super().__init__(safety, replan_every, planner=planner)
         self.out_keys = [*self.out_keys, ESTIMATED_FORCE_MAP]
+        if planner.env.clearance is not None:  # the arm's pose, from the env's observation
+            self.in_keys = [*self.in_keys, ARM_CLEARANCE, ARM_NORMAL]
 
     @classmethod
     def from_recipe(
         cls, recipe: Mapping | str | Path, model: nn.Module | None = None
     ) -> HapticMPCPolicy:
-        """Cost, candidates, planner, timing and safety from ``recipes/mpc.yaml``.
+        """Cost, candidates, planner, timing, clearance and safety from ``recipes/mpc.yaml``.
 
         ``model`` defaults to the recipe's checkpoints (``FileNotFoundError`` if missing).
         """
@@ -274,6 +282,9 @@ class HapticMPCPolicy(DecisionPolicy):
             HapticCost.from_config(recipe["cost"]),
             recipe["horizon_steps"],
             advance_estimator=chains_decisions(recipe),
+            clearance=ClearanceConstraint.from_config(
+                recipe["clearance"], check_replan_every(recipe["replan_every"])
+            ),
         )
         planner = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]))
         safety = SafetyMonitor.from_config(recipe["safety"], env.device)
@@ -313,6 +324,8 @@ class HapticMPCPolicy(DecisionPolicy):
             batch_size=[batch],
             device=x.device,
         )
+        if self.env.clearance is not None:
+            view.update(tensordict.select(ARM_CLEARANCE, ARM_NORMAL, strict=False))
         plan = plan_decision(self.planner, view)
         committed = self.model.commit(state[MODEL_STATE], plan.forecast, plan.index)
         state[MODEL_STATE] = committed.where(due, state[MODEL_STATE])
@@ -379,11 +392,13 @@ class StepController:
         """Everything the policy read and wrote at the latest step (a tensordict)."""
         return self._last
 
-    def step(self, measurement: torch.Tensor) -> torch.Tensor:
+    def step(self, measurement: torch.Tensor, **observation: torch.Tensor) -> torch.Tensor:
         """One 10 ms tick: measurement (B, 13) (or (13,) when B = 1) -> action (B, 4) / (4,).
 
-        A non-finite measurement halts its env, then raises ``ValueError``: a broken sensor
-        must not be mistaken for a quiet one.
+        ``observation``: further entries the policy reads besides the measurement, batched the
+        same way, e.g. ``arm_clearance=`` (B, 1) and ``arm_normal=`` (B, 3) for the MPC's
+        clearance constraint. A non-finite measurement halts its env, then raises
+        ``ValueError``: a broken sensor must not be mistaken for a quiet one.
         """
         x = torch.as_tensor(measurement, dtype=torch.float32)
         single = x.shape == (MEAS_DIM,) and self.batch_size == 1
@@ -394,6 +409,12 @@ class StepController:
                 + f", got {tuple(x.shape)}"
             )
         td = self._td.clone(recurse=False).set(MEASUREMENT, x.reshape(self.batch_size, MEAS_DIM))
+        for key, value in observation.items():
+            value = torch.as_tensor(value, dtype=torch.float32)
+            td.set(key, value.reshape(self.batch_size, -1) if single else value)
+        missing = [k for k in self.policy.in_keys if k not in td.keys()]
+        if missing:
+            raise ValueError(f"the policy also reads {missing}: pass them to step(...) by name")
         out = self.policy(td)
         self._last = out
         self._td = out.get("next").select(*self.policy.state_keys)
@@ -414,7 +435,8 @@ class HapticMPCController(StepController):
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
         >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
         >>> controller = HapticMPCController.from_recipe("recipes/mpc.yaml", model=model)
-        >>> actions = [controller.step(torch.zeros(13)) for _ in range(40)]
+        >>> arm = {"arm_clearance": torch.tensor([0.1]), "arm_normal": torch.tensor([0.0, 0, 1])}
+        >>> actions = [controller.step(torch.zeros(13), **arm) for _ in range(40)]
         >>> actions[0].shape, controller.decisions, bool(controller.stopped.any())
         (torch.Size([4]), 2, False)
     """

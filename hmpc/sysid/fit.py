@@ -6,9 +6,11 @@ loop in the simulator and lets CMA-ES (pycma) move the declared garment paramete
 generation is one batched simulation: env ``k * N + n`` replays trial ``n`` with candidate ``k``.
 
 Loss of a candidate: ``sum_c w_c * MSE_c`` over the recipe's channels (``force`` [N],
-``torque`` [N m]), the squared error averaged over trials, steps and axes. A candidate whose
-cloth diverges in any trial is given twice the generation's worst finite loss (counted in the
-log). The search starts at the replay garment (``env.garment``, the defaults).
+``torque`` [N m]), the squared error averaged over trials, steps and axes; with
+``loss_window_s`` longer than a step, over the means of consecutive windows of that length
+instead of the steps (`hmpc.sysid.replay.channel_errors`); the reported RMSEs are per step.
+A candidate whose cloth diverges in any trial is given twice the generation's worst finite
+loss (counted in the log). The search starts at the replay garment (``env.garment``, the defaults).
 
 Outputs in ``out_dir``: ``log.jsonl`` (one record per generation), ``state.pkl`` (the CMA-ES
 state; rerunning the same command resumes from it, and a larger ``generations`` extends a finished
@@ -35,6 +37,7 @@ import yaml
 from tensordict import TensorDict
 from tqdm.auto import tqdm
 
+from hmpc import keys
 from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.garment import GarmentConfig
@@ -66,10 +69,12 @@ SYSID_KEYS = {
     "wandb",
     "landscape_points",
     "replay",
+    "loss_window_s",
 }
 # What a resumed run must share with the run that wrote the state.
 RUN_IDENTITY = (
-    "trials", "population", "sigma0", "seed", "weights", "parameters", "env", "replay"
+    "trials", "population", "sigma0", "seed", "weights", "parameters", "env", "replay",
+    "loss_window_s",
 )  # fmt: skip
 WANDB_KEYS = {"mode", "project"}
 
@@ -103,6 +108,14 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     cfg["replay"] = cfg.get("replay", "path")  # named in the run's identity either way
     if cfg["replay"] not in REPLAYS:
         raise UserError(f"sysid.replay must be one of {list(REPLAYS)}, got {cfg['replay']!r}")
+    cfg["loss_window_s"] = cfg.get("loss_window_s", keys.CONTROL_DT)
+    window = cfg["loss_window_s"]
+    steps = window / keys.CONTROL_DT if isinstance(window, (int, float)) else float("nan")
+    if isinstance(window, bool) or not (steps >= 1 and abs(steps - round(steps)) < 1e-6):
+        raise UserError(
+            f"sysid.loss_window_s must be a multiple of the {keys.CONTROL_DT} s step, "
+            f">= {keys.CONTROL_DT}, got {window!r}"
+        )
     unknown = set(cfg.get("wandb", {})) - WANDB_KEYS
     if unknown:
         raise UserError(f"sysid.wandb: unknown key(s) {sorted(unknown)}")
@@ -125,10 +138,14 @@ def replay_config(cfg: Mapping[str, Any]) -> DressingConfig:
 
 class Replayer:
     """Replays recorded trials for lists of garments (``mode``: `hmpc.sysid.replay.REPLAYS`);
-    one env per batch size, kept."""
+    one env per batch size, kept. Its loss compares means over windows of ``loss_window``
+    steps (1: every step)."""
 
-    def __init__(self, config: DressingConfig, device: str = "cpu", mode: str = "path") -> None:
+    def __init__(
+        self, config: DressingConfig, device: str = "cpu", mode: str = "path", loss_window: int = 1
+    ) -> None:
         self.config, self.device, self.mode = config, device, mode
+        self.loss_window = loss_window
         self._envs: dict[int, DressingEnv] = {}
 
     def __call__(
@@ -142,11 +159,18 @@ class Replayer:
     def score(
         self, garments: Sequence[GarmentConfig], trials: TensorDict, weights: Mapping[str, float]
     ) -> dict[str, Any]:
-        """Per garment: ``loss`` (G,), each channel's RMSE, ``diverged`` (G,) and the replays."""
+        """Per garment: ``loss`` (G,), each channel's per-step RMSE, ``diverged`` (G,) and the
+        replays."""
         simulated, diverged = self(garments, trials)
-        errors = channel_errors(simulated, trials["measurement"])
+        recorded = trials["measurement"]
+        errors = channel_errors(simulated, recorded)
+        windowed = (
+            errors
+            if self.loss_window == 1
+            else channel_errors(simulated, recorded, self.loss_window)
+        )
         return {
-            "loss": weighted_loss(errors, weights),
+            "loss": weighted_loss(windowed, weights),
             **{f"{name}_rmse": e for name, e in errors.items()},
             "diverged": diverged.any(1),
             "simulated": simulated,
@@ -177,7 +201,13 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
     base = config.garment
     weights = cfg.get("weights", {"force": 1.0})
     trials = load_trials(cfg["trials"])
-    replayer = Replayer(config, cfg.get("device", "cpu"), cfg["replay"])
+    window = round(cfg["loss_window_s"] / keys.CONTROL_DT)
+    if window > trials[keys.MEASUREMENT].shape[1]:
+        raise UserError(
+            f"sysid.loss_window_s {cfg['loss_window_s']} s is longer than the recorded trials "
+            f"({trials[keys.MEASUREMENT].shape[1]} steps of {keys.CONTROL_DT} s)"
+        )
+    replayer = Replayer(config, cfg.get("device", "cpu"), cfg["replay"], window)
     x0 = space.to_unit(space.values_of(base, base))
     if ((x0 < 0) | (x0 > 1)).any():
         bad = [n for n, x in zip(space.names, x0, strict=True) if not 0 <= x <= 1]

@@ -156,12 +156,25 @@ def run_open_loop(
     return meas.cpu(), fmap.cpu(), error.cpu()
 
 
-def channel_errors(simulated: torch.Tensor, recorded: torch.Tensor) -> dict[str, torch.Tensor]:
+def channel_errors(
+    simulated: torch.Tensor, recorded: torch.Tensor, window: int = 1
+) -> dict[str, torch.Tensor]:
     """Per channel, the (G,) RMSE over trials, steps and axes of (G, N, T, 13) replays
-    against the (N, T, 13) recording."""
+    against the (N, T, 13) recording.
+
+    ``window > 1`` compares means over consecutive windows of that many steps instead of the
+    steps themselves (a trailing part shorter than a window is left out): the level of the
+    force over a stretch of a trial, which the garment's parameters move smoothly, rather than
+    the timing of each fold and slip, which they move chaotically (docs/sysid.md).
+    """
+    steps = recorded.shape[-2]
+    if not 1 <= window <= steps:
+        raise ValueError(f"window must lie in [1, {steps}] steps (a trial's length), got {window}")
+    usable = steps // window * window
     out = {}
     for name, sl in CHANNELS.items():
-        diff = simulated[..., sl] - recorded[None, ..., sl]
+        diff = simulated[..., :usable, sl] - recorded[None, ..., :usable, sl]
+        diff = diff.unflatten(-2, (usable // window, window)).mean(-2)
         out[name] = diff.pow(2).flatten(1).mean(1).sqrt()
     return out
 
