@@ -1,12 +1,12 @@
 """Keeping the gripper off the arm: a cost on held actions that would bring it too close.
 
-The paper's J only looks at the garment's forces. A rigid gripper that a learned model steers
-toward lower predicted force can drive into the arm, where the garment goes slack (in
-``hmpc table1`` with J alone, 8 of 20 learned-MPC trials at 0.2 s on ``full_arm`` ended so;
-docs/results.md). A PR2's operator keeps it above the arm; here :class:`ClearanceConstraint`
-does, from the env's ``arm_clearance`` (distance from the gripper's origin to the skin) and
-``arm_normal`` (the unit outward normal there), i.e. the arm's pose, which the robot knows
-from calibration as the paper's start positions do. It knows nothing about the garment.
+The paper's J only looks at the garment's forces, so nothing in it keeps a rigid gripper that
+a learned model steers toward lower predicted force off the arm, where the garment goes slack
+(in ``hmpc table1`` with J alone, 8 of 20 learned-MPC trials at 0.2 s on ``full_arm`` ended
+with the gripper on the forearm; docs/results.md). :class:`ClearanceConstraint` does, from the
+env's ``arm_clearance`` (distance from the gripper's origin to the skin) and ``arm_normal``
+(the unit outward normal there), i.e. the arm's pose, which the robot knows from calibration
+as the paper's start positions do. It knows nothing about the garment.
 
 The clearance after holding a velocity ``v`` for ``t`` seconds is predicted to first order,
 ``c + t v . n``; outside a convex capsule the distance grows at least that fast, so the
@@ -43,7 +43,7 @@ class ClearanceConstraint(nn.Module):
         [[1500.0, 0.0]]
     """
 
-    in_keys = (ARM_CLEARANCE, ARM_NORMAL)
+    in_keys = (ARM_CLEARANCE, ARM_NORMAL)  # what it reads, besides the actions
 
     def __init__(
         self, min_distance: float, weight: float, hold_steps: int = STEPS_PER_DECISION
@@ -77,14 +77,11 @@ class ClearanceConstraint(nn.Module):
         """(*B, K) clearance [m] at the end of holding each action, to first order."""
         if actions.shape[-1] != ACTION_DIM:
             raise ValueError(f"actions must end in {ACTION_DIM} entries, got {actions.shape}")
-        if clearance.shape != (*actions.shape[:-2], 1) or normal.shape != (
-            *actions.shape[:-2],
-            3,
-        ):
+        batch = actions.shape[:-2]
+        if clearance.shape != (*batch, 1) or normal.shape != (*batch, 3):
             raise ValueError(
-                f"{ARM_CLEARANCE!r} and {ARM_NORMAL!r} must have shapes "
-                f"{(*actions.shape[:-2], 1)} and {(*actions.shape[:-2], 3)}, got "
-                f"{tuple(clearance.shape)} and {tuple(normal.shape)}"
+                f"{ARM_CLEARANCE!r} and {ARM_NORMAL!r} must have shapes {(*batch, 1)} and "
+                f"{(*batch, 3)}, got {tuple(clearance.shape)} and {tuple(normal.shape)}"
             )
         if not (torch.isfinite(clearance).all() and torch.isfinite(normal).all()):
             raise ValueError(f"{ARM_CLEARANCE!r} or {ARM_NORMAL!r} contains NaN or inf")

@@ -189,7 +189,7 @@ class HapticModelEnv(ModelBasedEnvBase):
         return cost, forecast
 
     def _arm(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
-        missing = [k for k in (ARM_CLEARANCE, ARM_NORMAL) if k not in tensordict.keys()]
+        missing = [k for k in self.clearance.in_keys if k not in tensordict.keys()]
         if missing:
             raise KeyError(
                 f"the clearance constraint needs {missing} in the tensordict (the dressing "
@@ -219,7 +219,7 @@ class HapticModelEnv(ModelBasedEnvBase):
             batch_size=batch,
             device=self.device,
         )
-        if self.clearance is not None:
+        if self.clearance is not None:  # an imagined step holds the action horizon_steps
             clearance, normal = self._arm(tensordict)
             moved = clearance + self.horizon_steps * CONTROL_DT * torch.linalg.vecdot(
                 action[..., :3], normal
@@ -241,5 +241,5 @@ class HapticModelEnv(ModelBasedEnvBase):
         )
         if self.clearance is not None and tensordict is not None:
             # Where the arm is comes from outside (the dressing env); a reset keeps it.
-            out.update(tensordict.select(ARM_CLEARANCE, ARM_NORMAL, strict=False))
+            out.update(tensordict.select(*self.clearance.in_keys, strict=False))
         return out

@@ -47,8 +47,6 @@ from hmpc.config import UserError, load_recipe
 from hmpc.keys import (
     ACTION,
     ACTION_DIM,
-    ARM_CLEARANCE,
-    ARM_NORMAL,
     CANDIDATE_COST,
     CANDIDATE_INDEX,
     DECIDED,
@@ -264,7 +262,7 @@ class HapticMPCPolicy(DecisionPolicy):
         super().__init__(safety, replan_every, planner=planner)
         self.out_keys = [*self.out_keys, ESTIMATED_FORCE_MAP]
         if planner.env.clearance is not None:  # the arm's pose, from the env's observation
-            self.in_keys = [*self.in_keys, ARM_CLEARANCE, ARM_NORMAL]
+            self.in_keys = [*self.in_keys, *planner.env.clearance.in_keys]
 
     @classmethod
     def from_recipe(
@@ -325,7 +323,7 @@ class HapticMPCPolicy(DecisionPolicy):
             device=x.device,
         )
         if self.env.clearance is not None:
-            view.update(tensordict.select(ARM_CLEARANCE, ARM_NORMAL, strict=False))
+            view.update(tensordict.select(*self.env.clearance.in_keys, strict=False))
         plan = plan_decision(self.planner, view)
         committed = self.model.commit(state[MODEL_STATE], plan.forecast, plan.index)
         state[MODEL_STATE] = committed.where(due, state[MODEL_STATE])
