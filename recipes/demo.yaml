@@ -18,8 +18,8 @@ rows:
   cem: []
   mppi: []
   straight_line: true
-max_steps: 800                 # 8 s: time for the catch to reach the elbow, not for a full
-                               # dressing to reach the shoulder (README: Table I)
+max_steps: 1500                # 15 s, as in table1.yaml: a shorter limit counts a full_arm trial
+                               # past the elbow as dressed before a later 10 N stop could end it
 batch_size: 40                 # one chunk per scenario
 workers: 2                     # one scenario per core
 seed: 0
