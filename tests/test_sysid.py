@@ -298,7 +298,9 @@ def test_path_replay_follows_a_recording_with_velocity_noise_where_the_commands_
 class QuadraticReplayer:
     """Scores garments by their squared distance to a target friction and stiffness."""
 
-    def __init__(self, config: DressingConfig, device: str = "cpu", mode: str = "path") -> None:
+    def __init__(
+        self, config: DressingConfig, device: str = "cpu", mode: str = "path", loss_window: int = 1
+    ) -> None:
         self.config = config
 
     def score(self, garments, trials, weights):
