@@ -151,7 +151,7 @@ def test_several_batch_dims_act_as_one_flat_batch():
 @pytest.mark.slow  # two worker processes, each compiling the solver: ~2 min on 2 cores
 def test_a_parallel_env_runs_the_policy():
     policy = _policy()
-    make = functools.partial(make_env, CONFIG, policy, 1, progress=False)
+    make = functools.partial(make_env, CONFIG, policy, 1)
     env = ParallelEnv(2, make, mp_start_method="spawn")
     try:
         rollout = env.rollout(25, policy)
