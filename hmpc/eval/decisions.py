@@ -25,7 +25,7 @@ from collections.abc import Mapping
 from pathlib import Path
 
 import torch
-from tensordict import TensorDict, TensorDictBase
+from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
@@ -143,10 +143,7 @@ class _DecisionScorer(TensorDictModuleBase):
             if name == self.driver:
                 costs = out["next", keys.CANDIDATE_COST]
             else:
-                view = TensorDict(
-                    {keys.MEASUREMENT: x.clone(), keys.MODEL_STATE: self.states[name]},
-                    batch_size=[trials],
-                ).update(td.select(keys.ARM_CLEARANCE, keys.ARM_NORMAL))  # for the clearance
+                view = policy.planning_view(td, x, self.states[name])
                 candidates = policy.planner.candidates.expand(trials, -1, -1)
                 costs, forecast = policy.env.score(view, candidates)
                 self.states[name] = policy.model.commit(self.states[name], forecast, executed)

@@ -72,9 +72,14 @@ class ClearanceConstraint(nn.Module):
         return cls(float(config["min_distance"]), float(config["weight"]), hold_steps)
 
     def predicted(
-        self, clearance: torch.Tensor, normal: torch.Tensor, actions: torch.Tensor
+        self,
+        clearance: torch.Tensor,
+        normal: torch.Tensor,
+        actions: torch.Tensor,
+        steps: int | None = None,
     ) -> torch.Tensor:
-        """(*B, K) clearance [m] at the end of holding each action, to first order."""
+        """(*B, K) clearance [m] after holding each action for ``steps`` env steps (default:
+        ``hold_steps``), to first order."""
         if actions.shape[-1] != ACTION_DIM:
             raise ValueError(f"actions must end in {ACTION_DIM} entries, got {actions.shape}")
         batch = actions.shape[:-2]
@@ -86,7 +91,8 @@ class ClearanceConstraint(nn.Module):
         if not (torch.isfinite(clearance).all() and torch.isfinite(normal).all()):
             raise ValueError(f"{ARM_CLEARANCE!r} or {ARM_NORMAL!r} contains NaN or inf")
         approach = torch.linalg.vecdot(actions[..., :3], normal.unsqueeze(-2))
-        return clearance + self.hold_s * approach
+        hold_s = self.hold_s if steps is None else steps * CONTROL_DT
+        return clearance + hold_s * approach
 
     def forward(
         self, clearance: torch.Tensor, normal: torch.Tensor, actions: torch.Tensor

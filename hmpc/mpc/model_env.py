@@ -24,7 +24,6 @@ from hmpc.keys import (
     ACTION_DIM,
     ARM_CLEARANCE,
     ARM_NORMAL,
-    CONTROL_DT,
     MAX_SPEED,
     MAX_YAW_STEP,
     MEAS_DIM,
@@ -221,9 +220,9 @@ class HapticModelEnv(ModelBasedEnvBase):
         )
         if self.clearance is not None:  # an imagined step holds the action horizon_steps
             clearance, normal = self._arm(tensordict)
-            moved = clearance + self.horizon_steps * CONTROL_DT * torch.linalg.vecdot(
-                action[..., :3], normal
-            ).unsqueeze(-1)
+            moved = self.clearance.predicted(
+                clearance, normal, action.unsqueeze(-2), self.horizon_steps
+            )
             out.update({ARM_CLEARANCE: moved, ARM_NORMAL: normal})
         return out
 

@@ -313,18 +313,24 @@ class HapticMPCPolicy(DecisionPolicy):
         force_map, state[MODEL_STATE] = self.model.estimate(x, state[MODEL_STATE])
         tensordict.set(ESTIMATED_FORCE_MAP, force_map)
 
-    def decide(
-        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
-    ) -> torch.Tensor:
-        batch = x.shape[0]
+    def planning_view(
+        self, tensordict: TensorDictBase, x: torch.Tensor, model_state: TensorDict
+    ) -> TensorDict:
+        """What the planner scores from: the measurement ``x``, the model state and, with a
+        clearance constraint, the arm entries of the env's ``tensordict``."""
         view = TensorDict(
-            {MEASUREMENT: x.clone(), MODEL_STATE: state[MODEL_STATE]},
-            batch_size=[batch],
+            {MEASUREMENT: x.clone(), MODEL_STATE: model_state},
+            batch_size=[x.shape[0]],
             device=x.device,
         )
         if self.env.clearance is not None:
             view.update(tensordict.select(*self.env.clearance.in_keys, strict=False))
-        plan = plan_decision(self.planner, view)
+        return view
+
+    def decide(
+        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
+    ) -> torch.Tensor:
+        plan = plan_decision(self.planner, self.planning_view(tensordict, x, state[MODEL_STATE]))
         committed = self.model.commit(state[MODEL_STATE], plan.forecast, plan.index)
         state[MODEL_STATE] = committed.where(due, state[MODEL_STATE])
         state[CANDIDATE_INDEX] = torch.where(due, plan.index, state[CANDIDATE_INDEX])
