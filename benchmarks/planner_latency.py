@@ -29,8 +29,9 @@ import torch
 import yaml
 from tensordict import TensorDict
 
-from hmpc.keys import MEAS_DIM, MEASUREMENT, MODEL_STATE
+from hmpc.keys import ARM_CLEARANCE, ARM_NORMAL, MEAS_DIM, MEASUREMENT, MODEL_STATE
 from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.planner import FixedSetPlanner
@@ -43,6 +44,7 @@ CASES = [  # (B envs, H env steps, repetitions relative to --reps)
     (32, 100, 0.05),
 ]
 TARGETS_MS = {(1, 20): 2.0, (1, 100): 10.0}  # p50 targets of issue 4
+UP = torch.tensor([0.0, 0.0, 1.0])  # the skin's normal below the gripper
 
 
 def percentiles(samples: list[float]) -> dict[str, float]:
@@ -116,6 +118,18 @@ def main() -> int:
 
             same_choice = torch.equal(naive(), planner.plan(td).index)
             planned = percentiles(timed(lambda td=td, p=planner: p.plan(td), reps))
+            # The recipe's clearance constraint on the same state, the arm 5 cm below.
+            clear_env = HapticModelEnv(
+                model,
+                HapticCost(),
+                horizon_steps=horizon,
+                clearance=ClearanceConstraint.from_config(recipe["clearance"]),
+            )
+            arm = td.clone(recurse=False).update(
+                {ARM_CLEARANCE: torch.full((batch, 1), 0.05), ARM_NORMAL: UP.expand(batch, 3)}
+            )
+            clear_planner = FixedSetPlanner(clear_env, candidates)
+            with_clearance = percentiles(timed(lambda td=arm, p=clear_planner: p.plan(td), reps))
             floor = percentiles(
                 timed(lambda x=x, s=state, a=actions, h=horizon: model.forecast(x, s, a, h), reps)
             )
@@ -125,6 +139,8 @@ def main() -> int:
                 "horizon_steps": horizon,
                 "reps": reps,
                 "planner": planned,
+                "planner_with_clearance": with_clearance,
+                "clearance_over_plain_p50": round(with_clearance["p50_ms"] / planned["p50_ms"], 3),
                 "model_forecast_only": floor,
                 "naive_loop": loop,
                 "naive_over_batched_p50": round(loop["p50_ms"] / planned["p50_ms"], 2),
