@@ -354,6 +354,14 @@ def test_cma_es_finds_the_minimum_and_writes_its_outputs(tmp_path, quadratic):
     assert len(log[0]["losses"]) == 6 and set(log[0]["parameters"][0]) == set(SPACE)
     assert report["recovery"]["relative_error"]["friction"] < 0.05
     assert report["recovery"]["relative_error"]["stretch_stiffness"] < 0.05
+    # A smooth loss scores the truth moved by one part in a million as the truth itself.
+    nudged = report["parameters"]["truth_nudged"]
+    assert nudged["friction"] == pytest.approx(0.6 * (1 + 1e-6), rel=1e-9)
+    ratios = report["recovery"]
+    for channel in ("force", "torque"):
+        assert ratios["rmse_ratio_to_nudged_truth"][channel] == pytest.approx(
+            ratios["rmse_ratio"][channel], rel=1e-2
+        )
     fragment = yaml.safe_load((out / "fitted_env.yaml").read_text())
     config = DressingConfig.from_dict(fragment["env"])  # loadable as an env override
     assert config.garment.friction == pytest.approx(report["parameters"]["fitted"]["friction"])

@@ -22,6 +22,7 @@ an offline wandb run under ``out_dir/wandb``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -77,6 +78,8 @@ RUN_IDENTITY = (
     "loss_window_s",
 )  # fmt: skip
 WANDB_KEYS = {"mode", "project"}
+# The truth with every fitted parameter times (1 + NUDGE), scored beside it in fit.json.
+NUDGED, NUDGE = "truth_nudged", 1e-6
 
 
 def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
@@ -280,6 +283,12 @@ def finish(
     truth = _recorded_garment(Path(cfg["trials"]))
     if truth is not None:
         garments["truth"] = truth
+        # Where the contact is chaotic in the parameters, the exact truth matches the recording
+        # bit for bit and any other value does not: the truth moved by NUDGE is the reference
+        # a fit can reach (docs/sysid.md, "How close must a fit be").
+        garments[NUDGED] = dataclasses.replace(
+            truth, **{p.name: getattr(truth, p.name) * (1 + NUDGE) for p in space.parameters}
+        )
     fragment = {"env": {"garment": {p.name: getattr(fitted, p.name) for p in space.parameters}}}
     (out / "fitted_env.yaml").write_text(
         "# hmpc sysid: fitted garment, a DressingConfig override for a recipe's env: section\n"
@@ -320,7 +329,7 @@ def finish(
     for set_name, simulated in replays.items():
         plots.plot_ft(
             sets[set_name]["measurement"],
-            dict(zip(garments, simulated, strict=True)),
+            {k: v for k, v in zip(garments, simulated, strict=True) if k != NUDGED},
             out / f"ft_{set_name}.png",
             title=f"{set_name} trials: recorded vs simulated F/T",
         )
@@ -332,7 +341,9 @@ def recovery(
     report: Mapping[str, Any], space: ParameterSpace, sets: Mapping[str, TensorDict]
 ) -> dict[str, Any]:
     """Relative parameter errors of the fit against the truth, and the held-out RMSE ratios
-    fitted / truth (1.0: as good as the simulator with the hidden parameters)."""
+    fitted / truth (1.0: as good as the simulator with the hidden parameters) and fitted /
+    truth moved by one part in a million (the same where the F/T is smooth in the parameters,
+    nearer 1 where it is chaotic)."""
     fit, truth = report["parameters"]["fitted"], report["parameters"]["truth"]
     out: dict[str, Any] = {
         "relative_error": {n: abs(fit[n] - truth[n]) / abs(truth[n]) for n in space.names}
@@ -343,6 +354,11 @@ def recovery(
         c: report[scored_on]["fitted"][f"{c}_rmse"] / report[scored_on]["truth"][f"{c}_rmse"]
         for c in CHANNELS
     }
+    if NUDGED in report[scored_on]:
+        out["rmse_ratio_to_nudged_truth"] = {
+            c: report[scored_on]["fitted"][f"{c}_rmse"] / report[scored_on][NUDGED][f"{c}_rmse"]
+            for c in CHANNELS
+        }
     return out
 
 
