@@ -55,6 +55,7 @@ from hmpc.keys import (
     ACTION_DIM,
     ANTHROPOMETRY,
     CHANNEL_GROUPS,
+    FORCE,
     FORCE_MAP,
     IS_INIT,
     MEAS_DIM,
@@ -123,6 +124,9 @@ def default_config(kind: str) -> dict:
             {
                 "loss": {
                     "channel_weights": {name: 1.0 for name in CHANNEL_GROUPS},
+                    # kappa: extra weight on forecasting the gripper's |F| too LOW (an expectile
+                    # of the force's size); 0: the paper's plain MSE.
+                    "force_underforecast_weight": 0.0,
                     # G skips blocks whose action changed mid-block; more than this share of
                     # them in the training data is refused (hmpc.data.dataset).
                     "max_skipped_blocks": MAX_SKIPPED_SHARE,
@@ -189,6 +193,9 @@ def _check_values(c: dict) -> None:
         checks["model.dropout"] = 0 <= c["model"]["dropout"] < 1
     if "max_skipped_blocks" in c.get("loss", {}):
         checks["loss.max_skipped_blocks"] = 0 <= c["loss"]["max_skipped_blocks"] <= 1
+    if "force_underforecast_weight" in c.get("loss", {}):
+        kappa = c["loss"]["force_underforecast_weight"]
+        checks["loss.force_underforecast_weight"] = 0 <= kappa < float("inf")
     for group, weight in c.get("loss", {}).get("channel_weights", {}).items():
         checks[f"loss.channel_weights.{group}"] = 0 <= weight < float("inf")
     for name, ok in checks.items():
@@ -330,7 +337,18 @@ class _PredictorTask:
         # Blocks in which the guard changed the action carry the LSTM's state on but no loss.
         held = batch[HELD].unsqueeze(-1).to(squared.dtype)  # (B, J, 1, 1)
         scored = held.sum().clamp_min(1.0) * squared.shape[-2] * squared.shape[-1]
-        return (squared * held).sum() / scored / weights.mean()
+        loss = (squared * held).sum() / scored / weights.mean()
+        kappa = config["loss"]["force_underforecast_weight"]
+        if kappa > 0:
+            # The mean forecast of a rise that only some states lead to is too low (the elbow's
+            # place differs per arm); this asymmetric term makes G forecast |F| on the high side.
+            now = batch[MEASUREMENT][..., FORCE].unsqueeze(-2)
+            forecast = module.delta_normalizer.denormalize(out[DELTA_NORMALIZED])[..., FORCE]
+            short = (now + delta[..., FORCE]).norm(dim=-1) - (now + forecast).norm(dim=-1)
+            unit = module.delta_normalizer.std[..., FORCE].mean(-1)  # (H,) N
+            under = (short.clamp_min(0) / unit).square() * held[..., 0]
+            loss = loss + kappa * under.sum() / (held.sum().clamp_min(1.0) * under.shape[-1])
+        return loss
 
 
 def train_estimator(

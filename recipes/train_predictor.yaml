@@ -37,6 +37,7 @@ loss:
     yaw: 1.0
     force: 1.0
     torque: 1.0
+  force_underforecast_weight: 0.0  # kappa: extra loss on forecasting |F| too low (0: plain MSE)
   max_skipped_blocks: 0.2       # refuse data whose action changes inside more blocks than this
                                 # (G skips them; the exploration guard changes ~5-10 %)
 log:

@@ -10,6 +10,7 @@ import torch
 import yaml
 from synthetic_dressing import make_dataset
 from tensordict import TensorDict
+from torchrl.modules import set_recurrent_mode
 
 from hmpc.config import UserError, load_recipe, parse_overrides
 from hmpc.data.dataset import (
@@ -24,13 +25,14 @@ from hmpc.data.dataset import (
 from hmpc.eval.metrics import RidgeRegression, checkpoint_splits, evaluate, run_predictor
 from hmpc.keys import (
     ACTION,
+    FORCE,
     FORCE_MAP,
     MEASUREMENT,
     PARTICIPANT,
     STEPS_PER_DECISION,
     VALID,
 )
-from hmpc.modules import load_checkpoint, load_haptic_model, read_checkpoint
+from hmpc.modules import DELTA_NORMALIZED, load_checkpoint, load_haptic_model, read_checkpoint
 from hmpc.train import (
     _PredictorTask,
     default_config,
@@ -220,6 +222,29 @@ def test_predictor_loss_skips_blocks_the_guard_changed(dataset):
     assert masked < 2 * base
     wrong[HELD][2, 1] = True
     assert _PredictorTask.loss(model, wrong, config) > 10 * base
+
+
+def test_underforecast_weight_charges_only_a_forecast_force_below_the_truth(dataset):
+    torch.manual_seed(0)
+    steps = decision_steps(dataset[dataset[VALID]][:8])
+    plain = resolve_config("predictor", {})
+    asym = resolve_config("predictor", {"loss": {"force_underforecast_weight": 4.0}})
+    model = _PredictorTask.build(plain, steps)
+    with torch.no_grad(), set_recurrent_mode(True):
+        delta = model.delta_normalizer.denormalize(model(steps)[DELTA_NORMALIZED])
+    forecast = steps[MEASUREMENT].unsqueeze(-2) + delta  # what this model predicts, absolute
+    extra = {}
+    for name, scale in (("truth_lower", 0.8), ("truth_higher", 1.2)):
+        shifted = steps.clone()
+        shifted[TARGET_MEASUREMENTS] = forecast.clone()
+        shifted[TARGET_MEASUREMENTS][..., FORCE] *= scale  # the true |F| 20 % off the forecast
+        with torch.no_grad():
+            losses = [_PredictorTask.loss(model, shifted, c).item() for c in (asym, plain)]
+        extra[name] = losses[0] - losses[1]
+    assert extra["truth_lower"] == pytest.approx(0.0, abs=1e-6)  # forecast too high: no charge
+    assert extra["truth_higher"] > 1e-3  # forecast too low: charged
+    with pytest.raises(ValueError, match="'loss.force_underforecast_weight' has an invalid"):
+        resolve_config("predictor", {"loss": {"force_underforecast_weight": -1.0}})
 
 
 def test_training_reports_skipped_blocks_and_refuses_data_whose_actions_are_not_held(

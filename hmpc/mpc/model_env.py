@@ -34,6 +34,7 @@ from hmpc.keys import (
 )
 from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.stop_avoidance import StopAvoidance
 
 
 def action_spec(device: torch.device | str = "cpu") -> Bounded:
@@ -95,6 +96,8 @@ class HapticModelEnv(ModelBasedEnvBase):
         clearance: adds its cost for actions that bring the gripper too close to the arm; the
             tensordict then needs ``ARM_CLEARANCE`` (*B, 1) and ``ARM_NORMAL`` (*B, 3), which
             a step carries on (the clearance moved by the held action, the normal kept).
+        stop_avoidance: adds its cost for actions whose forecast end-effector force passes the
+            safety stop's limit during the hold.
 
     Example:
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
@@ -116,6 +119,7 @@ class HapticModelEnv(ModelBasedEnvBase):
         advance_estimator: bool = True,
         device: torch.device | str | None = None,
         clearance: ClearanceConstraint | None = None,
+        stop_avoidance: StopAvoidance | None = None,
     ) -> None:
         device = torch.device(device) if device is not None else _model_device(model)
         super().__init__(world_model=model, device=device)
@@ -127,6 +131,7 @@ class HapticModelEnv(ModelBasedEnvBase):
         self.advance_estimator = bool(advance_estimator)
         self.cost = cost.to(device)
         self.clearance = clearance
+        self.stop_avoidance = stop_avoidance
         state = model.initial_state(1)
         self.observation_spec = Composite(
             {
@@ -185,6 +190,8 @@ class HapticModelEnv(ModelBasedEnvBase):
         if self.clearance is not None:
             clearance, normal = self._arm(tensordict)
             cost = cost + self.clearance(clearance, normal, actions.reshape(cost.shape + (-1,)))
+        if self.stop_avoidance is not None:
+            cost = cost + self.stop_avoidance(forecast.measurements).reshape(cost.shape)
         return cost, forecast
 
     def _arm(self, tensordict: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:

@@ -67,6 +67,7 @@ from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.planner import FixedSetPlanner, build_planner, chains_decisions, plan_decision
 from hmpc.mpc.safety import SafetyMonitor
+from hmpc.mpc.stop_avoidance import StopAvoidance
 
 _RECIPE_SECTIONS = (
     "planner", "horizon_steps", "replan_every", "cost", "candidates", "clearance", "safety"
@@ -282,6 +283,9 @@ class HapticMPCPolicy(DecisionPolicy):
             advance_estimator=chains_decisions(recipe),
             clearance=ClearanceConstraint.from_config(
                 recipe["clearance"], check_replan_every(recipe["replan_every"])
+            ),
+            stop_avoidance=StopAvoidance.from_config(
+                recipe.get("stop_avoidance"), recipe["safety"]["max_force"]
             ),
         )
         planner = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]))
