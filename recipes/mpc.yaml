@@ -35,6 +35,11 @@ clearance:                # keeps the gripper off the arm (hmpc/mpc/clearance.py
   min_distance: 0.03      # m, gripper to skin at the end of a held action (a collision: < 0.02)
   weight: 1.0e+5          # cost per metre below it: above any J, so a clear candidate always wins
 
+stop_avoidance:           # candidates whose forecast gripper |F| passes safety.max_force during the
+                          # hold rank last, as the oracle ranks those whose true rollout stops
+                          # (hmpc/mpc/stop_avoidance.py; not in the paper's J); null: off
+  weight: 1.0e+4          # cost per N of forecast |F| above the limit: above any J
+
 cem:                      # torchrl CEMPlanner; one decision = one held action of horizon_steps
   planning_horizon: 1     # decisions per imagined rollout
   optim_steps: 5

@@ -70,7 +70,8 @@ from hmpc.mpc.safety import SafetyMonitor
 from hmpc.mpc.stop_avoidance import StopAvoidance
 
 _RECIPE_SECTIONS = (
-    "planner", "horizon_steps", "replan_every", "cost", "candidates", "clearance", "safety"
+    "planner", "horizon_steps", "replan_every", "cost", "candidates", "clearance",
+    "stop_avoidance", "safety",
 )  # fmt: skip
 
 
@@ -269,7 +270,8 @@ class HapticMPCPolicy(DecisionPolicy):
     def from_recipe(
         cls, recipe: Mapping | str | Path, model: nn.Module | None = None
     ) -> HapticMPCPolicy:
-        """Cost, candidates, planner, timing, clearance and safety from ``recipes/mpc.yaml``.
+        """Cost, candidates, planner, timing, clearance, stop avoidance and safety from
+        ``recipes/mpc.yaml``.
 
         ``model`` defaults to the recipe's checkpoints (``FileNotFoundError`` if missing).
         """
@@ -285,7 +287,7 @@ class HapticMPCPolicy(DecisionPolicy):
                 recipe["clearance"], check_replan_every(recipe["replan_every"])
             ),
             stop_avoidance=StopAvoidance.from_config(
-                recipe.get("stop_avoidance"), recipe["safety"]["max_force"]
+                recipe["stop_avoidance"], recipe["safety"]["max_force"]
             ),
         )
         planner = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]))
