@@ -4,7 +4,8 @@ Runs the real ``hmpc.modules.HapticModel`` (3 x 50 LSTM estimator and predictor,
 weights: latency does not depend on training) through :class:`hmpc.mpc.planner.FixedSetPlanner`
 for B = 1 and 32 envs and H = 20 (one G step) and 100 (1 s, by recursion). For each it also
 times ``model.forecast`` alone (the floor: the planner's own overhead is the difference) and a
-naive baseline that scores the candidates one by one in a Python loop. Everything runs under
+naive baseline that scores the candidates one by one in a Python loop, and the planner with the
+recipe's clearance constraint and stop avoidance. Everything runs under
 ``torch.inference_mode()``, as in ``HapticMPCController.step``.
 
 Usage::
@@ -35,6 +36,7 @@ from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.planner import FixedSetPlanner
+from hmpc.mpc.stop_avoidance import StopAvoidance
 
 RECIPE = Path(__file__).resolve().parents[1] / "recipes" / "mpc.yaml"
 CASES = [  # (B envs, H env steps, repetitions relative to --reps)
@@ -118,18 +120,21 @@ def main() -> int:
 
             same_choice = torch.equal(naive(), planner.plan(td).index)
             planned = percentiles(timed(lambda td=td, p=planner: p.plan(td), reps))
-            # The recipe's clearance constraint on the same state, the arm 5 cm below.
+            # The recipe's clearance constraint (the arm 5 cm below) and stop avoidance.
             clear_env = HapticModelEnv(
                 model,
                 HapticCost(),
                 horizon_steps=horizon,
                 clearance=ClearanceConstraint.from_config(recipe["clearance"]),
+                stop_avoidance=StopAvoidance.from_config(
+                    recipe["stop_avoidance"], recipe["safety"]["max_force"]
+                ),
             )
             arm = td.clone(recurse=False).update(
                 {ARM_CLEARANCE: torch.full((batch, 1), 0.05), ARM_NORMAL: UP.expand(batch, 3)}
             )
             clear_planner = FixedSetPlanner(clear_env, candidates)
-            with_clearance = percentiles(timed(lambda td=arm, p=clear_planner: p.plan(td), reps))
+            constrained = percentiles(timed(lambda td=arm, p=clear_planner: p.plan(td), reps))
             floor = percentiles(
                 timed(lambda x=x, s=state, a=actions, h=horizon: model.forecast(x, s, a, h), reps)
             )
@@ -139,8 +144,8 @@ def main() -> int:
                 "horizon_steps": horizon,
                 "reps": reps,
                 "planner": planned,
-                "planner_with_clearance": with_clearance,
-                "clearance_over_plain_p50": round(with_clearance["p50_ms"] / planned["p50_ms"], 3),
+                "planner_with_constraints": constrained,
+                "constraints_over_plain_p50": round(constrained["p50_ms"] / planned["p50_ms"], 3),
                 "model_forecast_only": floor,
                 "naive_loop": loop,
                 "naive_over_batched_p50": round(loop["p50_ms"] / planned["p50_ms"], 2),
