@@ -23,15 +23,14 @@ class TautSleeveModel(KinematicModel):
 
 
 def _choice(avoidance: dict | None, x: float) -> tuple[str, float]:
+    """The chosen candidate's direction and the force the model forecasts at its hold's end."""
     settings = {**recipe(), "clearance": None, "stop_avoidance": avoidance}
     controller = HapticMPCController.from_recipe(settings, model=TautSleeveModel())
     controller.step(measurement_at((x, 0.0, 0.1))[0])
     index = controller.last["next", keys.CANDIDATE_INDEX].item()
-    action = CandidateSet.from_config(recipe()["candidates"]).actions[index]
-    travel = float(action[0]) * 0.2  # the action is held for 0.2 s
-    return CandidateSet.from_config(recipe()["candidates"]).names[index].split("/")[0], (
-        STIFFNESS * max(0.0, x + travel - WALL_X)
-    )
+    candidates = CandidateSet.from_config(settings["candidates"])
+    travel = float(candidates.actions[index][0]) * settings["horizon_steps"] * keys.CONTROL_DT
+    return candidates.names[index].split("/")[0], STIFFNESS * max(0.0, x + travel - WALL_X)
 
 
 def test_cost_is_zero_under_the_limit_and_grows_with_the_forecast_peak():
