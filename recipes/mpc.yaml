@@ -39,6 +39,7 @@ stop_avoidance:           # candidates whose forecast gripper |F| passes safety.
                           # hold rank last, as the oracle ranks those whose true rollout stops
                           # (hmpc/mpc/stop_avoidance.py; not in the paper's J); null: off
   weight: 1.0e+4          # cost per N of forecast |F| above the limit: above any J
+  margin: 0.0             # N: forecasts cost from safety.max_force - margin (an uncertain G)
 
 cem:                      # torchrl CEMPlanner; one decision = one held action of horizon_steps
   planning_horizon: 1     # decisions per imagined rollout

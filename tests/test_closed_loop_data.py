@@ -15,7 +15,7 @@ from tensordict import TensorDict
 
 from hmpc import keys
 from hmpc.config import UserError, load_recipe
-from hmpc.data.collect import ExploringPlanner, check_collect_config, collect
+from hmpc.data.collect import ExploringPlanner, check_collect_config, collect, mpc_driver
 from hmpc.data.dataset import dataset_fingerprint, held_out_trials, load_dataset, split_trials
 from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
@@ -68,6 +68,19 @@ def test_greedy_mpc_collection_executes_the_controllers_choice(mpc_cfg):
     assert torch.equal(data[keys.ACTION], _candidates()[planned])
     meta = json.loads((Path(cfg["out_dir"]) / "chunk_00000" / "collection.json").read_text())
     assert meta["driver"] == "mpc"
+
+
+def test_the_mpc_driver_is_the_evaluated_controller_with_its_constraints(mpc_cfg, tmp_path):
+    # DAgger's data must come from the states the evaluated controller visits: the same
+    # clearance constraint and stop avoidance as HapticMPCPolicy.from_recipe.
+    env = mpc_driver(mpc_cfg, torch.Generator()).env
+    recipe = mpc_recipe(mpc_cfg["mpc"])
+    assert env.clearance.min_distance == recipe["clearance"]["min_distance"]
+    assert env.stop_avoidance.margin == recipe["stop_avoidance"]["margin"]
+    off = tmp_path / "mpc_off.yaml"
+    off.write_text(yaml.safe_dump({**recipe, "clearance": None, "stop_avoidance": None}))
+    env = mpc_driver({**mpc_cfg, "mpc": str(off)}, torch.Generator()).env
+    assert env.clearance is None and env.stop_avoidance is None
 
 
 def test_exploring_collection_takes_random_candidates_and_noise(mpc_cfg):

@@ -10,6 +10,7 @@ from hmpc.mpc.policy import HapticMPCController
 from hmpc.mpc.stop_avoidance import StopAvoidance
 
 WALL_X, STIFFNESS = 0.0, 1000.0  # N/m: the sleeve goes taut once the gripper passes WALL_X
+AVOID = {"weight": 1e4, "margin": 0.0}
 
 
 class TautSleeveModel(KinematicModel):
@@ -47,17 +48,29 @@ def test_the_learned_controller_stops_short_of_the_stop_only_with_it():
     # 5 mm before the taut point: forward (2 cm in 0.2 s) is forecast at 15 N.
     name, force = _choice(None, -0.005)
     assert name == "forward" and force == pytest.approx(15.0)
-    name, force = _choice({"weight": 1e4}, -0.005)
+    name, force = _choice(AVOID, -0.005)
     assert name != "forward" and force < 10.0
     # Far from it, the constraint changes nothing.
-    assert _choice({"weight": 1e4}, -0.1)[0] == _choice(None, -0.1)[0] == "forward"
+    assert _choice(AVOID, -0.1)[0] == _choice(None, -0.1)[0] == "forward"
+
+
+def test_a_margin_stops_the_controller_that_much_short_of_the_limit():
+    # 13 mm before the taut point forward is forecast at 7 N: under the limit, over 10 - 4.
+    name, force = _choice(AVOID, -0.013)
+    assert name == "forward" and force == pytest.approx(7.0)
+    name, force = _choice({**AVOID, "margin": 4.0}, -0.013)
+    assert name != "forward" and force < 6.0
 
 
 def test_bad_settings_and_shapes_name_the_problem():
     with pytest.raises(ValueError, match="needs exactly"):
-        StopAvoidance.from_config({"weight": 1.0, "margin": 1.0}, max_force=10.0)
+        StopAvoidance.from_config({"weight": 1.0}, max_force=10.0)
+    with pytest.raises(ValueError, match="needs exactly"):
+        StopAvoidance.from_config({**AVOID, "limit": 9.0}, max_force=10.0)
     with pytest.raises(ValueError, match="weight must be > 0"):
-        StopAvoidance.from_config({"weight": 0.0}, max_force=10.0)
+        StopAvoidance.from_config({**AVOID, "weight": 0.0}, max_force=10.0)
+    with pytest.raises(ValueError, match="margin must be in"):
+        StopAvoidance.from_config({**AVOID, "margin": 10.0}, max_force=10.0)
     with pytest.raises(ValueError, match="max_force must be > 0"):
         StopAvoidance(max_force=float("inf"), weight=1.0)
     assert StopAvoidance.from_config(None, max_force=10.0) is None

@@ -8,8 +8,9 @@ Three drivers (``driver:`` in the recipe), one dataset layout:
   (perturbed), half are uniform over a box around them, so the data covers the candidates and
   the velocities and yaw changes around them.
 - ``mpc`` (``recipes/collect_mpc.yaml``): closed-loop data for DAgger-style aggregation. The
-  learned controller (F, G from ``checkpoints``, the fixed set of ``recipes/mpc.yaml``, horizon
-  ``horizon_steps``) chooses every action, so the data covers the states it visits; with
+  learned controller (F, G from ``checkpoints``; the fixed set, cost, clearance constraint and
+  stop avoidance of ``recipes/mpc.yaml``; horizon ``horizon_steps``) chooses every action, so
+  the data covers the states the evaluated controller visits; with
   probability ``epsilon`` a decision takes a uniformly random candidate instead of the
   cheapest (:class:`ExploringPlanner`), and Gaussian noise (``action_noise`` m/s, 0.1x of it on
   yaw) is added to the executed action. Its chunks also hold ``candidate_index`` (the executed
@@ -72,11 +73,13 @@ from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
 from hmpc.mpc.planner import FixedSetPlanner, Plan
 from hmpc.mpc.policy import DecisionPolicy, HapticMPCPolicy, load_model, mpc_recipe
+from hmpc.mpc.stop_avoidance import StopAvoidance
 
 DRIVERS = ("random", "mpc", "oracle")
 # Keys every recipe has (driver: random when absent), then each driver's own.
@@ -274,10 +277,19 @@ def _decision_recipe(cfg: dict[str, Any], driver: str) -> dict[str, Any]:
 
 
 def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPolicy:
-    """The learned controller of ``cfg['mpc']`` with exploration and no safety monitor."""
+    """The learned controller of ``cfg['mpc']`` (its clearance constraint and stop avoidance
+    included, as in evaluation) with exploration and no safety monitor."""
     recipe = _decision_recipe(cfg, "mpc")
     model = load_model(cfg["checkpoints"])
-    env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]), cfg["horizon_steps"])
+    env = HapticModelEnv(
+        model,
+        HapticCost.from_config(recipe["cost"]),
+        cfg["horizon_steps"],
+        clearance=ClearanceConstraint.from_config(recipe["clearance"], recipe["replan_every"]),
+        stop_avoidance=StopAvoidance.from_config(
+            recipe["stop_avoidance"], recipe["safety"]["max_force"]
+        ),
+    )
     planner = ExploringPlanner(
         env,
         CandidateSet.from_config(recipe["candidates"]),
