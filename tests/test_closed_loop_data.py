@@ -83,6 +83,20 @@ def test_the_mpc_driver_is_the_evaluated_controller_with_its_constraints(mpc_cfg
     assert env.clearance is None and env.stop_avoidance is None
 
 
+def test_record_from_stores_the_end_of_a_longer_trial(mpc_cfg):
+    whole = {**mpc_cfg, "steps": 100}
+    collect(whole)
+    late = {**mpc_cfg, "record_from": 40, "out_dir": mpc_cfg["out_dir"] + "_late"}
+    summary = collect(late)
+    stored, full = load_dataset(late["out_dir"]), load_dataset(whole["out_dir"])
+    assert stored[keys.MEASUREMENT].shape[1] == 60  # the recipe's steps, one dataset length
+    for key in (keys.MEASUREMENT, keys.FORCE_MAP, keys.ACTION):
+        assert torch.equal(stored[key], full[key][:, 40:])
+    assert summary["simulated_s"] == pytest.approx(2 * 100 * keys.CONTROL_DT)
+    with pytest.raises(UserError, match="record_from must be"):
+        check_collect_config({**mpc_cfg, "record_from": 30})
+
+
 def test_exploring_collection_takes_random_candidates_and_noise(mpc_cfg):
     cfg = {**mpc_cfg, "epsilon": 1.0, "action_noise": 0.0}
     collect(cfg)

@@ -39,6 +39,12 @@ the exploring driver from wasting trials that way: it backs off a snag above its
 steers the gripper away from the arm and the workspace's faces. Train on several collections at
 once with ``dataset: [dir1, dir2]`` (:func:`hmpc.data.dataset.load_dataset`).
 
+``record_from`` (optional, default 0) drives each trial that many steps before the stored
+``steps`` begin: every dataset has one trial length (6 s), and a controller that gets past
+the elbow does so after ~6 s, so its states there are only in the data this way. The stored
+part then starts mid-trial (the models begin it from a fresh recurrent state, as at any other
+trial start); a trial that failed before it is invalid all the same.
+
 Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
 ``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
 ``anthropometry`` (8 lengths, `ANTHROPOMETRY_RANGES` order).
@@ -96,13 +102,14 @@ COMMON_KEYS = {
     "progress",
     "driver",
     "held_out_participants",
+    "record_from",
 }
 DRIVER_KEYS = {
     "random": {"candidate_fraction", "perturbation", "uniform_low", "uniform_high", "candidates"},
     "mpc": {"mpc", "checkpoints", "horizon_steps", "epsilon", "action_noise"},
     "oracle": {"mpc", "horizon_steps", "epsilon", "action_noise"},
 }
-OPTIONAL_KEYS = {"progress", "driver", "held_out_participants"}
+OPTIONAL_KEYS = {"progress", "driver", "held_out_participants", "record_from"}
 EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
 # Observation entries stored per step, next to the action.
 RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
@@ -366,20 +373,23 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     actor = policy
     if cfg["guard"] is not None:
         actor = TensorDictSequential(policy, _guard(cfg["guard"], env_cfg))
+    start = cfg.get("record_from", 0)
+    total = start + cfg["steps"]
     t0 = time.perf_counter()
-    rollout = run_episodes(env, actor, cfg["steps"], until_done=False).cpu()
+    rollout = run_episodes(env, actor, total, until_done=False).cpu()
     wall = time.perf_counter() - t0
-    # What ended each trial first (index into EXCLUSION_REASONS; -1: nothing): the env keeps
-    # stepping a finished trial, and only the first reason counts.
+    # What ended each trial first (index into EXCLUSION_REASONS; -1: nothing), the unrecorded
+    # start included: the env keeps stepping a finished trial, and only the first reason counts.
     first = torch.stack(
         [_first_step(rollout["next", r][..., 0]) for r in EXCLUSION_REASONS], -1
     )  # (n, reasons)
     reached = first.amin(-1)
-    reason = torch.where(reached < cfg["steps"], first.argmin(-1), -1)
-    data = TensorDict({k: rollout[k].clone() for k in (*RECORDED, keys.ACTION)}, batch_size=[n])
+    reason = torch.where(reached < total, first.argmin(-1), -1)
+    stored = rollout[:, start:]
+    data = TensorDict({k: stored[k].clone() for k in (*RECORDED, keys.ACTION)}, batch_size=[n])
     if driver == "mpc":
-        data[keys.CANDIDATE_INDEX] = rollout["next", keys.CANDIDATE_INDEX].clone()
-        data[keys.PLANNED_INDEX] = rollout["next", keys.CANDIDATE_COST].argmin(-1)
+        data[keys.CANDIDATE_INDEX] = stored["next", keys.CANDIDATE_INDEX].clone()
+        data[keys.PLANNED_INDEX] = stored["next", keys.CANDIDATE_COST].argmin(-1)
     data[keys.VALID] = reason < 0
     data[keys.PARTICIPANT] = torch.arange(n) + index * cfg["trials_per_chunk"]
     participants = env.base_env.participants
@@ -402,6 +412,7 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         "seed": seed,
         "trials": n,
         "steps": cfg["steps"],
+        "record_from": start,
         "wall_s": wall,
         "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
         "guarded_step_share": float(rollout[GUARDED].float().mean()) if GUARDED in rollout else 0.0,
@@ -477,6 +488,12 @@ def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
             raise UserError(f"collect.{k} must be an int >= 1, got {cfg[k]!r}")
     if cfg["steps"] % keys.STEPS_PER_DECISION:
         raise UserError(f"collect.steps must be a multiple of {keys.STEPS_PER_DECISION}")
+    start = cfg.get("record_from", 0)
+    if not (isinstance(start, int) and start >= 0 and start % keys.STEPS_PER_DECISION == 0):
+        raise UserError(
+            f"collect.record_from must be an int >= 0 and a multiple of "
+            f"{keys.STEPS_PER_DECISION} (whole decisions), got {start!r}"
+        )
     env_cfg = env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # early
     if cfg["guard"] is not None:
         _guard(cfg["guard"], env_cfg)
@@ -536,7 +553,8 @@ def summarize(out: Path, wall: float) -> dict[str, Any]:
         "excluded": excluded,
         "gripper_force_N": _stats(force),
         "arm_force_N": _stats(total_map),
-        "simulated_s": int(valid.numel()) * data[keys.MEASUREMENT].shape[1] * keys.CONTROL_DT,
+        "simulated_s": keys.CONTROL_DT
+        * sum(m["trials"] * (m.get("record_from", 0) + m["steps"]) for m in metas),
         "wall_s_this_run": wall,
         "chunk_wall_s_total": sum(m["wall_s"] for m in metas),
     }
