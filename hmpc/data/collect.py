@@ -79,13 +79,17 @@ from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
-from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
 from hmpc.mpc.planner import FixedSetPlanner, Plan
-from hmpc.mpc.policy import DecisionPolicy, HapticMPCPolicy, load_model, mpc_recipe
-from hmpc.mpc.stop_avoidance import StopAvoidance
+from hmpc.mpc.policy import (
+    DecisionPolicy,
+    HapticMPCPolicy,
+    load_model,
+    model_env_from_recipe,
+    mpc_recipe,
+)
 
 DRIVERS = ("random", "mpc", "oracle")
 # Keys every recipe has (driver: random when absent), then each driver's own.
@@ -288,15 +292,7 @@ def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPoli
     included, as in evaluation) with exploration and no safety monitor."""
     recipe = _decision_recipe(cfg, "mpc")
     model = load_model(cfg["checkpoints"])
-    env = HapticModelEnv(
-        model,
-        HapticCost.from_config(recipe["cost"]),
-        cfg["horizon_steps"],
-        clearance=ClearanceConstraint.from_config(recipe["clearance"], recipe["replan_every"]),
-        stop_avoidance=StopAvoidance.from_config(
-            recipe["stop_avoidance"], recipe["safety"]["max_force"]
-        ),
-    )
+    env = model_env_from_recipe(recipe, model, cfg["horizon_steps"])
     planner = ExploringPlanner(
         env,
         CandidateSet.from_config(recipe["candidates"]),

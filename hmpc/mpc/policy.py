@@ -109,6 +109,26 @@ def check_replan_every(replan_every: int) -> int:
     return replan_every
 
 
+def model_env_from_recipe(
+    recipe: Mapping, model: nn.Module, horizon_steps: int | None = None
+) -> HapticModelEnv:
+    """The model env the planners score on: ``model`` (F o G) with the recipe's cost J,
+    clearance constraint and stop avoidance; the recipe's ``horizon_steps`` unless given.
+    Every controller built from ``recipes/mpc.yaml`` (evaluation, DAgger collection) uses it."""
+    return HapticModelEnv(
+        model,
+        HapticCost.from_config(recipe["cost"]),
+        recipe["horizon_steps"] if horizon_steps is None else horizon_steps,
+        advance_estimator=chains_decisions(recipe),
+        clearance=ClearanceConstraint.from_config(
+            recipe["clearance"], check_replan_every(recipe["replan_every"])
+        ),
+        stop_avoidance=StopAvoidance.from_config(
+            recipe["stop_avoidance"], recipe["safety"]["max_force"]
+        ),
+    )
+
+
 class DecisionPolicy(TensorDictModuleBase):
     """Algorithm 1's timing for any decision rule, as a TorchRL policy.
 
@@ -278,18 +298,7 @@ class HapticMPCPolicy(DecisionPolicy):
         recipe = mpc_recipe(recipe)
         if model is None:
             model = load_model(recipe.get("checkpoints"))
-        env = HapticModelEnv(
-            model,
-            HapticCost.from_config(recipe["cost"]),
-            recipe["horizon_steps"],
-            advance_estimator=chains_decisions(recipe),
-            clearance=ClearanceConstraint.from_config(
-                recipe["clearance"], check_replan_every(recipe["replan_every"])
-            ),
-            stop_avoidance=StopAvoidance.from_config(
-                recipe["stop_avoidance"], recipe["safety"]["max_force"]
-            ),
-        )
+        env = model_env_from_recipe(recipe, model)
         planner = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]))
         safety = SafetyMonitor.from_config(recipe["safety"], env.device)
         return cls(planner, safety, recipe["replan_every"])
