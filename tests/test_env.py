@@ -14,6 +14,7 @@ from torchrl.envs.utils import check_env_specs
 
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
+from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import settled_sleeve
 from hmpc.envs.dressing.scenarios import Scenario, get_scenario, register_scenario
 
@@ -141,6 +142,28 @@ def test_full_arm_straight_low_force_then_caught_at_elbow(full_arm_straight):
     assert not bool(log["success"][-1, 0])
     # The arm went into the sleeve once the opening passed the fist.
     assert bool(log["inside"][over_fist_and_forearm, 0][-1])
+
+
+def test_full_arm_start_clears_the_largest_fist_and_catches_at_the_elbow():
+    """The full_arm start is set per arm so that the bottom seam passes under the fist: with the
+    largest fist of the range, jittered +-1 cm as in Table I, a straight pull carries little
+    force over fist and forearm and is stopped at the elbow, not caught on the fist (with the
+    paper's "10 cm above the fist" start it was caught there in 12 of 40 validation trials)."""
+    big = Anthropometry(**{k: high for k, (_, high) in ANTHROPOMETRY_RANGES.items()})
+    cfg = DressingConfig(scenario="full_arm", velocity_noise=0.0, pose_jitter=0.01)
+    env = DressingEnv(cfg, batch_size=3, seed=1)
+    env.set_participants([big] * 3)
+    log = run(env, straight(), 900)
+    elbow_x = float(big.joints()["elbow"][0])
+    x = log["pos"][:, :, 0]
+    over_fist_and_forearm = x < elbow_x - big.elbow_radius - 0.03
+    assert over_fist_and_forearm.sum(0).min() > 300  # every pull covered fist and forearm
+    assert log["force"][over_fist_and_forearm].max().item() < 3.0
+    fist_load = log["fmap"][..., keys.TAXELS_FIST].sum(-1)
+    assert fist_load[over_fist_and_forearm].max().item() < 3.0
+    assert log["safety"].any(0).all(), "every pull should be stopped at the elbow"
+    stop_x = torch.stack([x[~x[:, b].isnan(), b][-1] for b in range(3)])
+    assert (stop_x > elbow_x).all() and (stop_x < elbow_x + 0.2).all()
 
 
 def test_full_arm_straight_strain_bounded_while_aligned(full_arm_straight):

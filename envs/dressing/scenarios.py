@@ -17,8 +17,10 @@ The three built-in scenarios are the paper's two evaluation scenarios and self-s
 
 - ``random``: a random start near the arm, in front of the fist, for self-supervised data
   collection (the collection policy draws a new random action every 0.2 s).
-- ``full_arm``: the gripper holds the top of the opening 10 cm above the top of the fist and 15 cm
-  in front of it. Success: no safety stop and the seam (the opening's rim) has passed the elbow.
+- ``full_arm``: the gripper holds the top of the opening 15 cm in front of the fist, at the height
+  per arm at which the sleeve's bottom seam passes 1.5 cm under the fist if the gripper moves
+  straight along +X (the top of the opening is then ~4 cm above the fist). Success: no safety
+  stop and the seam (the opening's rim) has passed the elbow.
 - ``catch``: same distance, but the height is set per arm so that the sleeve's bottom seam meets
   the middle of the fist if the gripper moves straight along +X. Success: the gripper reached the
   elbow's X without exceeding the force limit, with the arm in the sleeve; reaching it ends the
@@ -34,7 +36,11 @@ import torch
 from hmpc.envs.dressing.anthropometry import Anthropometry
 
 START_GAP = 0.15  # m between the fist's front and the opening
-FULL_ARM_CLEARANCE = 0.10  # m between the fist's top and the gripper
+# m between the fist's bottom and the bottom seam at the full_arm start. The paper holds its
+# gown's opening 10 cm above the fist's top; ours hangs 0.19 m, so that rule put the bottom seam
+# 2-3 cm below the fist's centre and a straight pull caught the fist in 12 of 40 validation
+# trials (+-1 cm fist jitter): a catch scenario inside the full-arm one (docs/results.md).
+FULL_ARM_SEAM_BELOW_FIST = 0.015
 # (low, high) offset of the random start from the fist's front: above the arm (the opening hangs
 # ~0.18 m below the gripper), so that starts range from passing under the fist to missing over it.
 # Starts whose hanging sleeve would touch the arm are redrawn (DressingEnv._draw_start).
@@ -107,11 +113,14 @@ class RandomStart(Scenario):
 
 class FullArm(Scenario):
     """The paper's full-arm scenario: success when the seam has passed the elbow, cleanly; the
-    trial ends at a failure or when the opening reaches the shoulder."""
+    trial ends at a failure or when the opening reaches the shoulder. The start is set per arm,
+    as the catch's: the bottom seam clears the fist, so the elbow is where a straight pull is
+    caught."""
 
     def start_position(self, arm, rim_drop, generator):
+        fist_bottom = arm.fist_radius + arm.fist_half_height
         return fist_front(arm) + torch.tensor(
-            [-START_GAP, 0.0, arm.fist_radius + arm.fist_half_height + FULL_ARM_CLEARANCE],
+            [-START_GAP, 0.0, rim_drop - fist_bottom - FULL_ARM_SEAM_BELOW_FIST],
             dtype=torch.float64,
         )
 
