@@ -12,6 +12,7 @@ from hmpc.cli import main
 from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.scenarios import get_scenario
+from hmpc.eval import table1
 from hmpc.eval.scenario_check import load_participants
 from hmpc.eval.table1 import chunk_layout, run_table1
 from hmpc.eval.table1_report import check_targets, format_markdown, summarize
@@ -142,7 +143,7 @@ def test_pose_jitter_moves_the_listed_fist_and_keeps_the_start():
         assert torch.allclose(td["measurement"][b, :3], start.float())
 
 
-def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys):
+def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys, monkeypatch):
     overrides = {
         "participants.count": 1,
         "trials": 1,
@@ -173,6 +174,10 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys):
     assert again["chunks_run"] == 0 and again["trials"] == report["trials"]
     with pytest.raises(UserError, match="another recipe"):
         run_table1(_recipe(tmp_path, **{**overrides, "max_steps": 31}))
+    # The same recipe on a changed simulator (physics, garment or a scenario's start).
+    monkeypatch.setattr(table1, "simulator_digest", lambda: "changed physics")
+    with pytest.raises(UserError, match="or simulator"):
+        run_table1(_recipe(tmp_path, **overrides))
 
 
 @pytest.mark.slow  # two spawned workers import torch, torchrl and SAPIEN: ~30-50 s here

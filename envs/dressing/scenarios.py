@@ -19,7 +19,7 @@ The three built-in scenarios are the paper's two evaluation scenarios and self-s
   collection (the collection policy draws a new random action every 0.2 s).
 - ``full_arm``: the gripper holds the top of the opening 15 cm in front of the fist, at the height
   per arm at which the sleeve's bottom seam passes 1.5 cm under the fist if the gripper moves
-  straight along +X (the top of the opening is then ~4 cm above the fist). Success: no safety
+  straight along +X (the top of the opening is then 4-6 cm above the fist). Success: no safety
   stop and the seam (the opening's rim) has passed the elbow.
 - ``catch``: same distance, but the height is set per arm so that the sleeve's bottom seam meets
   the middle of the fist if the gripper moves straight along +X. Success: the gripper reached the

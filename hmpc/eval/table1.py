@@ -33,6 +33,7 @@ from tqdm.auto import tqdm
 
 from hmpc import keys
 from hmpc.config import UserError, check_keys, load_recipe
+from hmpc.envs import dressing
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, run_row_groups
@@ -216,6 +217,17 @@ def _file_digest(path: str) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:16]
 
 
+def simulator_digest() -> str:
+    """A digest of the simulator's source (the ``hmpc.envs.dressing`` package: physics, garment,
+    scenarios): trials simulated by other physics or other starts are not the same trials."""
+    root = Path(dressing.__file__).parent
+    digest = hashlib.sha256()
+    for path in sorted([*root.glob("*.py"), *root.glob("*.c")]):
+        digest.update(path.name.encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
 def _fingerprint(recipe: dict[str, Any], mpc: dict[str, Any], arms: list[Anthropometry]) -> dict:
     """What a chunk's numbers depend on: a chunk saved under another fingerprint is stale."""
     fields = ("trials", "pose_jitter", "rows", "max_steps", "batch_size", "seed", "env")
@@ -224,6 +236,7 @@ def _fingerprint(recipe: dict[str, Any], mpc: dict[str, Any], arms: list[Anthrop
         "mpc": mpc,
         "checkpoints": {k: _file_digest(v) for k, v in recipe["checkpoints"].items()},
         "participants": [a.as_dict() for a in arms],
+        "simulator": simulator_digest(),
     }
 
 
@@ -381,7 +394,7 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     for job in jobs:
         if job.path.exists() and torch.load(job.path, weights_only=False)["spec"] != job.spec:
             raise UserError(
-                f"{job.path} was made by another recipe (or checkpoints); remove "
+                f"{job.path} was made by another recipe (or checkpoints, or simulator); remove "
                 f"{chunk_dir} or choose another out_dir"
             )
     todo = [job for job in jobs if not job.path.exists()]
