@@ -16,12 +16,17 @@ UP = torch.tensor([[0.0, 0.0, 1.0]])
 
 
 class DescendingModel(KinematicModel):
-    """Predicts a force that grows with the gripper's height: every step down looks cheaper,
-    the way a slack sleeve does when a rigid gripper drives onto the arm."""
+    """Predicts a force that grows with the gripper's height (``gain`` N/m above z = 0): every
+    step down looks cheaper, the way a slack sleeve does when a rigid gripper drives onto the
+    arm."""
+
+    def __init__(self, gain: float = 100.0) -> None:
+        super().__init__()
+        self.gain = gain
 
     def force_at(self, measurement: torch.Tensor) -> torch.Tensor:
         force = torch.zeros(*measurement.shape[:-1], keys.N_TAXELS)
-        force[..., 0] = 100.0 * measurement[..., 2].clamp_min(0.0)
+        force[..., 0] = self.gain * measurement[..., 2].clamp_min(0.0)
         return force
 
 
@@ -77,11 +82,12 @@ def test_bad_settings_and_missing_arm_entries_name_the_problem():
 
 
 def test_in_the_simulator_a_descending_controller_collides_without_it_and_never_with_it():
-    """Closed loop on the dressing env: the model always prefers going down onto the arm."""
+    """Closed loop on the dressing env: the model prefers going down onto the arm (a 2 cm step
+    down saves more of J than a step forward earns, down to ~1 cm above the fist's centre)."""
     outcomes = {}
     for name, clearance in (("off", None), ("on", {"min_distance": 0.03, "weight": 1e5})):
         policy = HapticMPCPolicy.from_recipe(
-            {**recipe(), "clearance": clearance}, model=DescendingModel()
+            {**recipe(), "clearance": clearance}, model=DescendingModel(gain=1000.0)
         )
         env = make_env(DressingConfig(scenario="full_arm"), policy, batch_size=1, seed=0)
         rollout = run_episodes(env, policy, max_steps=300)
