@@ -7,6 +7,7 @@ from pathlib import Path
 
 import pytest
 import torch
+import worker_fns
 
 from hmpc.cli import main
 from hmpc.config import UserError, load_recipe
@@ -14,7 +15,7 @@ from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.scenarios import get_scenario
 from hmpc.eval import table1
 from hmpc.eval.scenario_check import load_participants
-from hmpc.eval.table1 import chunk_layout, run_table1
+from hmpc.eval.table1 import chunk_layout, in_workers, run_table1
 from hmpc.eval.table1_report import check_targets, format_markdown, summarize
 
 ROOT = Path(__file__).parents[1]
@@ -178,6 +179,12 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys, mon
     monkeypatch.setattr(table1, "simulator_digest", lambda: "changed physics")
     with pytest.raises(UserError, match="or simulator"):
         run_table1(_recipe(tmp_path, **overrides))
+
+
+def test_workers_return_every_result_and_a_dead_worker_is_an_error_not_a_hang():
+    assert sorted(in_workers(worker_fns.square, [1, 2, 3], 2, "nothing")) == [1, 4, 9]
+    with pytest.raises(RuntimeError, match="worker process died.*the chunks are kept"):
+        list(in_workers(worker_fns.die_on_two, [1, 2, 3], 2, "the chunks are kept"))
 
 
 @pytest.mark.slow  # two spawned workers import torch, torchrl and SAPIEN: ~30-50 s here

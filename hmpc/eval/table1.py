@@ -24,9 +24,12 @@ import hashlib
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import torch
 from tqdm.auto import tqdm
@@ -67,6 +70,8 @@ ROW_KEYS = {*HORIZON_ROWS, "straight_line"}
 SCENARIOS = ("full_arm", "catch")
 FLAGS = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
 CHUNK_DIR = "chunks"
+T = TypeVar("T")
+R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -410,9 +415,9 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
             simulate_chunk(job, recipe, recipe["progress"])
             bar.update(1)
     else:  # one process per core; the step bars of several processes would interleave
-        with mp.get_context("spawn").Pool(workers) as pool:
-            for _ in pool.imap_unordered(functools.partial(_simulate, recipe=recipe), todo):
-                bar.update(1)
+        simulate = functools.partial(_simulate, recipe=recipe)
+        for _ in in_workers(simulate, todo, workers, f"the chunks done are kept in {chunk_dir}"):
+            bar.update(1)
     bar.close()
     done = [torch.load(job.path, weights_only=False) for job in jobs]
     wall = time.perf_counter() - t0
@@ -425,8 +430,31 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     return report
 
 
+def in_workers(fn: Callable[[T], R], jobs: list[T], workers: int, kept: str) -> Iterator[R]:
+    """``fn(job)`` for every job in ``workers`` spawned processes, results as they finish. A
+    worker that dies (a crash, the OOM killer) raises ``RuntimeError`` here instead of
+    leaving the run waiting forever for its job; ``kept`` says what survives for a rerun."""
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        futures = [pool.submit(fn, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BrokenProcessPool:
+            raise RuntimeError(
+                f"a worker process died before its job ended; {kept}: rerun the same command "
+                "to resume"
+            ) from None
+
+
 def _simulate(job: ChunkJob, recipe: dict[str, Any]) -> float:
     return simulate_chunk(job, recipe, progress=False)
 
 
-__all__ = ["RowSpec", "check_table1_recipe", "chunk_layout", "run_table1", "table_rows"]
+__all__ = [
+    "RowSpec",
+    "check_table1_recipe",
+    "chunk_layout",
+    "in_workers",
+    "run_table1",
+    "table_rows",
+]
