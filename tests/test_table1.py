@@ -187,6 +187,14 @@ def test_workers_return_every_result_and_a_dead_worker_is_an_error_not_a_hang():
         list(in_workers(worker_fns.die_on_two, [1, 2, 3], 2, "the chunks are kept"))
 
 
+def test_a_failing_worker_job_raises_and_the_jobs_not_started_are_cancelled(tmp_path):
+    jobs = [(i, str(tmp_path)) for i in range(6)]
+    with pytest.raises(ValueError, match="job 0 failed"):
+        list(in_workers(worker_fns.fail_or_touch, jobs, 1, "nothing"))
+    # One worker holds at most two queued jobs when job 0's error arrives; the rest never run.
+    assert not (tmp_path / "5.done").exists()
+
+
 @pytest.mark.slow  # two spawned workers import torch, torchrl and SAPIEN: ~30-50 s here
 def test_two_workers_give_the_same_trials_as_one(tmp_path):
     overrides = {

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import os
+import time
+from pathlib import Path
 
 
 def square(x: int) -> int:
@@ -14,3 +16,13 @@ def die_on_two(x: int) -> int:
     if x == 2:
         os._exit(3)
     return x
+
+
+def fail_or_touch(job: tuple[int, str]) -> int:
+    """Job 0 raises; every other job waits 1 s, then leaves a file named after it in a folder."""
+    i, folder = job
+    if i == 0:
+        raise ValueError("job 0 failed")
+    time.sleep(1.0)
+    (Path(folder) / f"{i}.done").touch()
+    return i

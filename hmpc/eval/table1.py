@@ -433,7 +433,8 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
 def in_workers(fn: Callable[[T], R], jobs: list[T], workers: int, kept: str) -> Iterator[R]:
     """``fn(job)`` for every job in ``workers`` spawned processes, results as they finish. A
     worker that dies (a crash, the OOM killer) raises ``RuntimeError`` here instead of
-    leaving the run waiting forever for its job; ``kept`` says what survives for a rerun."""
+    leaving the run waiting forever for its job; ``kept`` says what survives for a rerun. A
+    job that raises re-raises here, and the jobs not yet started are cancelled."""
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
         futures = [pool.submit(fn, job) for job in jobs]
         try:
@@ -444,6 +445,9 @@ def in_workers(fn: Callable[[T], R], jobs: list[T], workers: int, kept: str) -> 
                 f"a worker process died before its job ended; {kept}: rerun the same command "
                 "to resume"
             ) from None
+        finally:  # else leaving the pool would first run every job still queued
+            for future in futures:
+                future.cancel()
 
 
 def _simulate(job: ChunkJob, recipe: dict[str, Any]) -> float:
