@@ -187,6 +187,11 @@ def test_workers_return_every_result_and_a_dead_worker_is_an_error_not_a_hang():
         list(in_workers(worker_fns.die_on_two, [1, 2, 3], 2, "the chunks are kept"))
 
 
+def test_every_worker_job_runs_in_a_fresh_process():
+    # A long run's state in a worker (memory, threads) must not carry over to the next chunk.
+    assert len(set(in_workers(worker_fns.pid, [0, 1, 2], 1, "nothing"))) == 3
+
+
 def test_a_failing_worker_job_raises_and_the_jobs_not_started_are_cancelled(tmp_path):
     jobs = [(i, str(tmp_path)) for i in range(6)]
     with pytest.raises(ValueError, match="job 0 failed"):

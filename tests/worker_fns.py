@@ -26,3 +26,7 @@ def fail_or_touch(job: tuple[int, str]) -> int:
     time.sleep(1.0)
     (Path(folder) / f"{i}.done").touch()
     return i
+
+
+def pid(_: int) -> int:
+    return os.getpid()

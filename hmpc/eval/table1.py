@@ -434,8 +434,12 @@ def in_workers(fn: Callable[[T], R], jobs: list[T], workers: int, kept: str) -> 
     """``fn(job)`` for every job in ``workers`` spawned processes, results as they finish. A
     worker that dies (a crash, the OOM killer) raises ``RuntimeError`` here instead of
     leaving the run waiting forever for its job; ``kept`` says what survives for a rerun. A
-    job that raises re-raises here, and the jobs not yet started are cancelled."""
-    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+    job that raises re-raises here, and the jobs not yet started are cancelled. Each job gets
+    a fresh process: a long run's workers grow (~0.2 MB of RSS per simulated env and minute
+    in an oracle chunk), and two 25-47 min oracle workers once died together in CPython's
+    thread-state setup, so no process outlives its chunk."""
+    context = mp.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context, max_tasks_per_child=1) as pool:
         futures = [pool.submit(fn, job) for job in jobs]
         try:
             for future in as_completed(futures):
