@@ -80,6 +80,20 @@ def test_hooked_on_a_rod_the_fabric_barely_stretches(rod_pull):
     assert strain.quantile(0.99, dim=1).max() < 0.03
 
 
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 10's target, not met: 1 -> 10 N takes 7.8 cm; the opening turns and folds "
+    "about the grasp before the fabric to the rod is taut (docs/results.md, Physics)",
+)
+def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
+    """A near-inextensible hook: once the rod carries 1 N, 3 cm more travel reach 10 N."""
+    force = torch.linalg.vector_norm(rod_pull["grip"], dim=-1)
+    travel = rod_pull["travel"]
+    assert force[-1] > 10.0, "the pull never reached 10 N: the garment did not hook the rod"
+    first = int((force > 1.0).nonzero()[0])
+    assert float(travel[-1] - travel[first]) <= 0.03
+
+
 def test_native_backend_matches_the_torch_reference():
     """The C substep and the torch one take the same steps, in contact and under load."""
     cfg = SolverConfig(substeps=8)
