@@ -33,13 +33,16 @@ candidates:               # 7 directions x 4 yaw steps = 28 (table in hmpc/mpc/c
 clearance:                # keeps the gripper off the arm (hmpc/mpc/clearance.py; not in the paper's
                           # J): reads the env's arm_clearance / arm_normal; null: off
   min_distance: 0.03      # m, gripper to skin at the end of a held action (a collision: < 0.02)
-  weight: 1.0e+5          # cost per metre below it: above any J, so a clear candidate always wins
+  weight: 1.0e+9          # cost per metre below it (1e6 per mm): above any J and any stop
+                          # avoidance cost, so a clear candidate always wins: a 10 N stop is
+                          # the safe failure, the gripper on the arm is not
 
 stop_avoidance:           # candidates whose forecast gripper |F| passes safety.max_force during the
                           # hold rank last, as the oracle ranks those whose true rollout stops
                           # (hmpc/mpc/stop_avoidance.py; not in the paper's J); null: off
   weight: 1.0e+4          # cost per N of forecast |F| above the limit: above any J
-  margin: 0.0             # N: forecasts cost from safety.max_force - margin (an uncertain G)
+  margin: 1.0             # N: forecasts cost from safety.max_force - margin (an uncertain G;
+                          # chosen on the validation arms, docs/results.md)
 
 cem:                      # torchrl CEMPlanner; one decision = one held action of horizon_steps
   planning_horizon: 1     # decisions per imagined rollout

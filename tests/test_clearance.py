@@ -66,6 +66,35 @@ def test_a_clear_candidate_beats_any_cost_j_can_give():
         assert _choice(controller) == expected, clearance
 
 
+class SnagUnlessDownModel(KinematicModel):
+    """Forecasts a 15 N pull on the gripper for every held action except those that go down,
+    toward the arm: the state of a sleeve hooked on the fist above the forearm."""
+
+    def forecast(self, measurement, state, actions, horizon_steps):
+        out = super().forecast(measurement, state, actions, horizon_steps)
+        down = (actions[..., 2] < 0).unsqueeze(-1)  # (B, K, 1)
+        out.measurements[..., 7] = torch.where(down, 0.0, -15.0)
+        return out
+
+
+def test_the_recipe_ranks_a_collision_below_a_forecast_stop():
+    """A 10 N stop is the safe failure, the gripper on the arm is not: with the recipe's weights
+    a candidate that stays clear wins even when it is forecast over the stop's limit and one
+    that dives toward the skin is forecast slack."""
+    settings = recipe()
+    assert settings["clearance"] is not None and settings["stop_avoidance"] is not None
+    controller = HapticMPCController.from_recipe(settings, model=SnagUnlessDownModel())
+    # 3.5 cm above the forearm: forward_down (1.4 cm down in the hold) ends 0.9 cm too close.
+    x = measurement_at((0.0, 0.0, 0.1))[0]
+    controller.step(x, arm_clearance=torch.tensor([0.035]), arm_normal=UP[0])
+    assert not _choice(controller).endswith("down")
+    # The weights of the recipe before this ordering: the dive toward the skin won.
+    settings["clearance"]["weight"] = 1e5
+    controller = HapticMPCController.from_recipe(settings, model=SnagUnlessDownModel())
+    controller.step(x, arm_clearance=torch.tensor([0.035]), arm_normal=UP[0])
+    assert _choice(controller).endswith("down")
+
+
 def test_bad_settings_and_missing_arm_entries_name_the_problem():
     with pytest.raises(ValueError, match="needs exactly"):
         ClearanceConstraint.from_config({"min_distance": 0.03})

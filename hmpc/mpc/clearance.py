@@ -12,7 +12,9 @@ The clearance after holding a velocity ``v`` for ``t`` seconds is predicted to f
 ``c + t v . n``; outside a convex capsule the distance grows at least that fast, so the
 prediction never overestimates it near a single capsule. Below ``min_distance`` the cost is
 ``weight`` per metre of shortfall, far above any J, so a candidate that stays clear always wins,
-and when none does the one that gets least close (or moves away fastest) wins.
+and when none does the one that gets least close (or moves away fastest) wins. The recipe's
+weight also outranks :mod:`hmpc.mpc.stop_avoidance`: a 10 N stop is the safe failure, the
+gripper on the arm is not.
 """
 
 from __future__ import annotations
