@@ -103,6 +103,7 @@ def test_table_and_targets_from_synthetic_rows():
         _trials("full_arm", "MPC 0.01 s", "mpc", 0.01, [0, 0, 0, 0, 1])  # 10 %
         + _trials("full_arm", "MPC 0.20 s", "mpc", 0.2, [2, 2, 2, 2, 1])  # 90 %
         + _trials("full_arm", "oracle 0.20 s", "oracle", 0.2, [2, 2, 2, 2, 2])
+        + _trials("full_arm", "oracle 0.01 s", "oracle", 0.01, [0, 0, 0, 0, 0])
         + _trials("catch", "MPC 0.20 s", "mpc", 0.2, [2, 2, 2, 2, 2])
         + _trials("catch", "straight line", "straight_line", None, [0, 0, 0, 0, 0])
     )
@@ -121,6 +122,8 @@ def test_table_and_targets_from_synthetic_rows():
     assert targets["catch: MPC 0.01 s success <= 30%"]["met"] is None  # not run
     gap = targets["full_arm: MPC 0.20 s within 5 points of the oracle 0.20 s"]
     assert gap["value"] == pytest.approx(-0.1) and gap["met"] is False
+    above = targets["full_arm: MPC 0.01 s within 5 points of the oracle 0.01 s"]
+    assert above["value"] == pytest.approx(0.1) and above["met"] is False  # either side
 
     md = format_markdown(summary, check_targets(summary), ["header line"])
     assert "| full_arm | MPC 0.01 s | 10.0 % | 1.25 % | 0.0 %–50.0 % (20.0 %) |" in md

@@ -53,7 +53,8 @@ SUCCESS_TARGETS = (
     ("catch", 0.01, 0.30, None),
     ("catch", 0.2, None, 0.95),
 )
-ORACLE_GAP = 0.05  # the learned MPC within 5 points of the oracle at the same horizon
+ORACLE_GAP = 0.05  # the learned MPC within 5 points of the oracle at the same horizon, either
+# side: a learned row far above the oracle's is not the oracle's behaviour either
 HORIZONS_S = (0.01, 0.05, 0.2)
 SCENARIO_TITLES = {"full_arm": "full arm dressing", "catch": "circumvent a catch"}
 
@@ -143,7 +144,7 @@ def check_targets(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             )
             if learned is not None and oracle is not None:
                 gap = learned["success_rate"] - oracle["success_rate"]
-                target.update(value=gap, met=gap >= -ORACLE_GAP - 1e-9)
+                target.update(value=gap, met=abs(gap) <= ORACLE_GAP + 1e-9)
             out.append(target)
     return out
 
