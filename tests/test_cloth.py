@@ -86,7 +86,8 @@ def test_hooked_on_a_rod_the_fabric_barely_stretches(rod_pull):
     "about the grasp before the fabric to the rod is taut (docs/results.md, Physics)",
 )
 def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
-    """A near-inextensible hook: once the rod carries 1 N, 3 cm more travel reach 10 N."""
+    """A near-inextensible hook: once the garment pulls the grasp with 1 N (its weight is
+    0.4 N), 3 cm more travel reach 10 N."""
     force = torch.linalg.vector_norm(rod_pull["grip"], dim=-1)
     travel = rod_pull["travel"]
     assert force[-1] > 10.0, "the pull never reached 10 N: the garment did not hook the rod"
