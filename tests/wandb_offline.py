@@ -40,8 +40,10 @@ def read_run(run_dir: Path) -> dict[str, Any]:
     """``group``, ``name``, ``config`` and the final top-level ``summary`` of one offline run."""
     (path,) = run_dir.glob("run-*.wandb")
     out: dict[str, Any] = {"config": {}, "summary": {}}
+    kinds = []
     for record in records(path):
         kind = record.WhichOneof("record_type")
+        kinds.append(kind)
         if kind == "run":
             out.update(group=record.run.run_group, name=record.run.display_name)
             items = record.run.config.update
@@ -52,4 +54,6 @@ def read_run(run_dir: Path) -> dict[str, Any]:
             out["summary"].update(
                 {i.key: json.loads(i.value_json) for i in record.summary.update if i.key}
             )
+    size = path.stat().st_size
+    assert {"run", "exit"} <= set(kinds), f"{path} ({size} bytes) is incomplete: records {kinds}"
     return out

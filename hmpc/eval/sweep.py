@@ -158,7 +158,13 @@ def run_sweep(path: str | Path, overrides: dict[str, Any] | None = None, agent: 
     points = grid(sweep)
     for point in points:  # fail on a bad key before the first simulation
         table1_recipe(point, run_name(sweep, point))
-    return [run_point(sweep, point, mode) for point in points]
+    reports = [run_point(sweep, point, mode) for point in points]
+    # run.finish() returns before wandb-core has closed the run files (its stream shuts down a
+    # few ms later); teardown waits for the service, so every run-*.wandb is complete on return.
+    import wandb
+
+    wandb.teardown()
+    return reports
 
 
 def _run_agent(sweep: dict[str, Any]) -> list[dict[str, Any]]:
