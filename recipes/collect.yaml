@@ -10,6 +10,7 @@ seed: 0
 device: cpu
 progress: true
 held_out_participants: recipes/participants.yaml   # arms never collected (evaluation, validation)
+strain_up_to_force: 10.0  # N: summary.json's edge strain covers each trial's steps before this |F| (the 10 N stop)
 candidate_fraction: 0.5   # share of draws taken from the planner's 28 candidates (perturbed)
 perturbation: 0.02        # m/s std added to a candidate draw (0.1x of it on yaw)
 uniform_low: [0.0, -0.12, -0.12, -0.02]   # the other draws: uniform in this box

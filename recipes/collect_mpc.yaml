@@ -13,6 +13,7 @@ seed: 100000              # away from the random collection's seeds
 device: cpu
 progress: true
 held_out_participants: recipes/participants.yaml   # arms never collected (evaluation, validation)
+strain_up_to_force: 10.0  # N: summary.json's edge strain covers each trial's steps before this |F| (the 10 N stop)
 mpc: recipes/mpc.yaml     # cost, candidates, planner (fixed_set), timing
 checkpoints:              # the controller that drives: the models of the previous round
   estimator: checkpoints/estimator.pt

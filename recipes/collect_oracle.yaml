@@ -16,6 +16,7 @@ seed: 300000              # away from the random and MPC collections' seeds
 device: cpu
 progress: true
 held_out_participants: recipes/participants.yaml   # arms never collected (evaluation, validation)
+strain_up_to_force: 10.0  # N: summary.json's edge strain covers each trial's steps before this |F| (the 10 N stop)
 mpc: recipes/mpc.yaml     # cost, candidates, timing and the 10 N stop the oracle avoids
 horizon_steps: 20         # H_p (0.2 s)
 epsilon: 0.2              # share of decisions that take a uniformly random candidate

@@ -10,9 +10,16 @@ from pathlib import Path
 import pytest
 import torch
 import yaml
+from tensordict import TensorDict
 
 from hmpc import keys
-from hmpc.data.collect import RandomDecisionPolicy, collect, collect_chunk
+from hmpc.data.collect import (
+    EDGE_STRAIN,
+    RandomDecisionPolicy,
+    collect,
+    collect_chunk,
+    strain_histograms,
+)
 from hmpc.data.dataset import load_dataset
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "collect.yaml"
@@ -105,3 +112,26 @@ def test_random_policy_covers_the_candidates():
     a = policy.draw(200)
     assert ((a == cands[0]).all(-1) | (a == cands[1]).all(-1)).all()
     assert (a == cands[1]).all(-1).any() and (a == cands[0]).all(-1).any()
+
+
+def test_strain_is_summarised_over_the_steps_before_the_force_limit(cfg):
+    # Trial 0 passes 10 N at step 3, trial 1 is excluded at step 5 (a sim error, say).
+    force = torch.zeros(2, 8, keys.MEAS_DIM)
+    force[0, 3:, keys.FORCE.start] = 12.0
+    strain = torch.full((2, 8, 2), 0.5)  # after the limit or the exclusion: never counted
+    strain[0, :3] = torch.tensor([0.0105, 0.0205])
+    strain[1, :5] = torch.tensor([0.0305, 0.0405])
+    rollout = TensorDict(
+        {"next": {keys.MEASUREMENT: force, EDGE_STRAIN: strain}}, batch_size=[2, 8]
+    )
+    h = strain_histograms(rollout, torch.tensor([8, 5]), force=10.0)
+    assert h["steps"] == 3 + 5
+    p99 = torch.tensor(h["p99_histogram"])
+    assert p99[10] == 3 and p99[30] == 5 and p99.sum() == 8
+    assert h["max_largest"] == pytest.approx(0.0405)
+    # The collection's summary merges the chunks' histograms.
+    summary = collect(cfg)["edge_strain"]
+    assert summary["up_to_force_N"] == cfg["strain_up_to_force"]
+    assert 0 < summary["steps"] <= cfg["trials"] * cfg["steps"]
+    assert 0 <= summary["step_p99"]["p50"] <= summary["step_max"]["p99.9"]
+    assert summary["step_p99"]["max"] <= summary["step_max"]["max"]

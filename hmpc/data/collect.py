@@ -67,6 +67,7 @@ from typing import Any
 import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import TensorDictSequential
+from torchrl.data import Composite, Unbounded
 from torchrl.envs import Transform
 from tqdm.auto import tqdm
 
@@ -107,16 +108,20 @@ COMMON_KEYS = {
     "driver",
     "held_out_participants",
     "record_from",
+    "strain_up_to_force",
 }
 DRIVER_KEYS = {
     "random": {"candidate_fraction", "perturbation", "uniform_low", "uniform_high", "candidates"},
     "mpc": {"mpc", "checkpoints", "horizon_steps", "epsilon", "action_noise"},
     "oracle": {"mpc", "horizon_steps", "epsilon", "action_noise"},
 }
-OPTIONAL_KEYS = {"progress", "driver", "held_out_participants", "record_from"}
+OPTIONAL_KEYS = {"progress", "driver", "held_out_participants", "record_from", "strain_up_to_force"}
 EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
 # Observation entries stored per step, next to the action.
 RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
+EDGE_STRAIN = "edge_strain"  # (2,) per step: p99 and max of the cloth's edge strain; not stored
+# The summary's strain histograms: 0.1 % bins from 0 to 50 %, the last one open.
+STRAIN_BIN, STRAIN_BINS = 0.001, 500
 
 
 class RandomDecisionPolicy(DecisionPolicy):
@@ -341,6 +346,43 @@ class FixedLengthTrials(Transform):
         return next_tensordict
 
 
+class EdgeStrainReadout(Transform):
+    """Writes the cloth's edge strain after every step: ``edge_strain`` = (p99, max) over the
+    edges of each env (``DressingEnv.edge_strain``), a physics check, not training data."""
+
+    def __init__(self, sim: DressingEnv) -> None:
+        super().__init__(in_keys=[], out_keys=[EDGE_STRAIN])
+        self.sim = sim
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        strain = self.sim.edge_strain()
+        next_tensordict.set(EDGE_STRAIN, torch.stack([strain.quantile(0.99, 1), strain.amax(1)], 1))
+        return next_tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        observation_spec[EDGE_STRAIN] = Unbounded(
+            shape=(*observation_spec.shape, 2), device=observation_spec.device
+        )
+        return observation_spec
+
+
+def strain_histograms(rollout: TensorDictBase, first_end: torch.Tensor, force: float):
+    """Histograms (``STRAIN_BIN`` bins) of the per-step p99 and max edge strain over each
+    trial's steps before its gripper |F| first exceeds ``force`` and before ``first_end`` (the
+    step that excluded it, if any), with the largest values exactly."""
+    measured = rollout["next", keys.MEASUREMENT][..., keys.FORCE]
+    over = torch.linalg.vector_norm(measured, dim=-1) > force
+    end = torch.minimum(_first_step(over), first_end)  # (n,)
+    steps = torch.arange(over.shape[1]).expand_as(over)
+    strain = rollout["next", EDGE_STRAIN][steps < end[:, None]]  # (m, 2)
+    bins = (strain / STRAIN_BIN).long().clamp(0, STRAIN_BINS - 1)
+    out = {"up_to_force_N": force, "steps": int(strain.shape[0])}
+    for column, name in enumerate(("p99", "max")):
+        out[f"{name}_histogram"] = torch.bincount(bins[:, column], minlength=STRAIN_BINS).tolist()
+        out[f"{name}_largest"] = float(strain[:, column].max()) if len(strain) else 0.0
+    return out
+
+
 def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     """Simulates chunk ``index`` (seed ``cfg['seed'] + index``) and writes it atomically."""
     torch.set_num_threads(1)
@@ -366,6 +408,9 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
             policy = mpc_driver(cfg, generator)
         env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
     env.append_transform(FixedLengthTrials())
+    force = cfg.get("strain_up_to_force")
+    if force is not None:
+        env.append_transform(EdgeStrainReadout(env.base_env))
     actor = policy
     if cfg["guard"] is not None:
         actor = TensorDictSequential(policy, _guard(cfg["guard"], env_cfg))
@@ -381,6 +426,7 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     )  # (n, reasons)
     reached = first.amin(-1)
     reason = torch.where(reached < total, first.argmin(-1), -1)
+    strain = None if force is None else strain_histograms(rollout, reached, float(force))
     stored = rollout[:, start:]
     data = TensorDict({k: stored[k].clone() for k in (*RECORDED, keys.ACTION)}, batch_size=[n])
     if driver == "mpc":
@@ -412,6 +458,7 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
         "wall_s": wall,
         "excluded": {r: int((reason == i).sum()) for i, r in enumerate(EXCLUSION_REASONS)},
         "guarded_step_share": float(rollout[GUARDED].float().mean()) if GUARDED in rollout else 0.0,
+        **({} if strain is None else {"edge_strain": strain}),
         "env": dataclasses.asdict(env_cfg),
         "participants": [dataclasses.asdict(p) for p in participants],
         **provenance(),
@@ -490,6 +537,9 @@ def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
             f"collect.record_from must be an int >= 0 and a multiple of "
             f"{keys.STEPS_PER_DECISION} (whole decisions), got {start!r}"
         )
+    force = cfg.get("strain_up_to_force")
+    if force is not None and not (isinstance(force, (int, float)) and force > 0):
+        raise UserError(f"collect.strain_up_to_force must be a force > 0 N or null, got {force!r}")
     env_cfg = env_config({"scenario": "random", **cfg.get("env", {})}, "collect.env")  # early
     if cfg["guard"] is not None:
         _guard(cfg["guard"], env_cfg)
@@ -553,7 +603,28 @@ def summarize(out: Path, wall: float) -> dict[str, Any]:
         * sum(m["trials"] * (m.get("record_from", 0) + m["steps"]) for m in metas),
         "wall_s_this_run": wall,
         "chunk_wall_s_total": sum(m["wall_s"] for m in metas),
+        **_strain_summary([m["edge_strain"] for m in metas if "edge_strain" in m]),
     }
+
+
+def _strain_summary(chunks: list[dict[str, Any]]) -> dict[str, Any]:
+    """The chunks' strain histograms merged: quantiles (to the bin) and the largest value."""
+    if not chunks:
+        return {}
+    out: dict[str, Any] = {"up_to_force_N": chunks[0]["up_to_force_N"]}
+    out["steps"] = sum(c["steps"] for c in chunks)
+    for name in ("p99", "max"):
+        counts = torch.tensor([c[f"{name}_histogram"] for c in chunks]).sum(0)
+        cumulative = counts.cumsum(0) / max(int(counts.sum()), 1)
+        upper = (torch.arange(STRAIN_BINS) + 1) * STRAIN_BIN  # a bin's upper edge
+        out[f"step_{name}"] = {
+            **{
+                f"p{q:g}": round(float(upper[int((cumulative < q / 100).sum())]), 4)
+                for q in (50, 99, 99.9)
+            },
+            "max": max(c[f"{name}_largest"] for c in chunks),
+        }
+    return {"edge_strain": out}
 
 
 def _stats(x: torch.Tensor) -> dict[str, float]:

@@ -9,7 +9,8 @@ The paper's straight line (0.1 m/s along the forearm) is caught in both evaluati
   load.
 
 One batched env runs every participant at once. Also reported per participant: the gripper
-travel while |F| rises from 1 N to 10 N, and the edge strain (p99, max) at the stop.
+travel while |F| rises from 1 N to 10 N, and the edge strain (p99 and max over the edges, the
+largest of each over every step up to the stop).
 
 With ``--oracle``, the oracle (the paper's cost and candidates scored on the true simulator,
 :mod:`hmpc.mpc.oracle`) runs each scenario for every participant at each horizon: a catch that
@@ -77,9 +78,8 @@ def straight_pulls(
         live = ~done
         travel_1n = torch.where(live & travel_1n.isnan() & (force > 1.0), travel, travel_1n)
         s = env.edge_strain()
-        strain = torch.where(
-            live[:, None], torch.stack([s.quantile(0.99, 1), s.amax(1)], 1), strain
-        )
+        now_strain = torch.stack([s.quantile(0.99, 1), s.amax(1)], 1)
+        strain = torch.where(live[:, None], torch.maximum(strain, now_strain), strain)
         now = {
             "x": meas[:, 0],
             "force": force,
@@ -112,8 +112,8 @@ def straight_pulls(
                 "past_fist_x": round(x - fist_x, 4),
                 "from_elbow_x": round(x - elbow_x, 4),
                 "rise_1_to_10N_cm": round(100 * float(final["travel"][b] - travel_1n[b]), 2),
-                "strain_p99_at_stop": round(float(strain[b, 0]), 4),
-                "strain_max_at_stop": round(float(strain[b, 1]), 4),
+                "strain_p99_up_to_stop": round(float(strain[b, 0]), 4),
+                "strain_max_up_to_stop": round(float(strain[b, 1]), 4),
                 "fist_force": round(float(final["fist"][b]), 3),
                 "arm_force": round(float(final["arm"][b]), 3),
                 "as_in_the_paper": bool(ok),
