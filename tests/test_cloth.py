@@ -95,9 +95,11 @@ def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
     assert float(travel[-1] - travel[first]) <= 0.03
 
 
-def test_native_backend_matches_the_torch_reference():
-    """The C substep and the torch one take the same steps, in contact and under load."""
-    cfg = SolverConfig(substeps=8)
+@pytest.mark.parametrize("grasp_sweeps", [0, 2])
+def test_native_backend_matches_the_torch_reference(grasp_sweeps):
+    """The C substep and the torch one take the same steps, in contact and under load (with
+    the extra sweeps near the grasp too)."""
+    cfg = SolverConfig(substeps=8, grasp_sweeps=grasp_sweeps)
     states = []
     for backend in ("native", "torch"):
         c = dataclasses.replace(cfg, backend=backend)

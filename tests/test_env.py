@@ -5,6 +5,7 @@ Each scripted trajectory runs once per module (fixtures) and several tests read 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -170,6 +171,22 @@ def test_full_arm_straight_strain_bounded_while_aligned(full_arm_straight):
     _, log = full_arm_straight
     aligned = log["force"][:, 0] < 3.0
     assert log["strain"][aligned, 0].abs().quantile(0.99).item() < 0.10
+
+
+def test_grasp_sweeps_converge_the_seam_at_the_pinch():
+    """The most stretched edge at the elbow's stop is the seam leaving the pinch, where the
+    whole load funnels into the grasp and one sweep per substep leaves ~11 %; two more sweeps
+    near the grasp (SolverConfig.grasp_sweeps) bring it under the woven fabric's 10 %, and the
+    elbow still catches. (They also let the catch's seam ride over the fist: docs/results.md.)"""
+    base = DressingConfig(scenario="full_arm", velocity_noise=0.0)
+    cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, grasp_sweeps=2))
+    env = DressingEnv(cfg, batch_size=1)
+    log = run(env, straight(), 900)
+    stop = int((~log["force"][:, 0].isnan()).sum()) - 1
+    assert bool(log["safety"][stop, 0])
+    elbow_x = float(env.participants[0].joints()["elbow"][0])
+    assert elbow_x < log["pos"][stop, 0, 0].item() < elbow_x + 0.2
+    assert log["strain"][: stop + 1, 0].max().item() < 0.10
 
 
 def test_no_vertex_inside_the_arm(full_arm_straight):

@@ -9,7 +9,9 @@ each colour is one vectorised pass, then the collision pass. Each spring has the
 ``1 / k`` of the fabric's measured stiffness (`garment.spring_stiffness`), so stretch, shear and
 bending are material parameters, not iteration artefacts: with 2e4 N/m woven fabric and 80
 substeps of 0.125 ms a hooked seam carries 10 N at a few per cent of strain (measured on the
-hook tests in tests/test_cloth.py), where 20 substeps left 25 %.
+hook tests in tests/test_cloth.py), where 20 substeps left 25 %. Where the whole load funnels
+into the pinch, one sweep leaves the largest residual (the seam edge leaving the grasp, ~11 % at
+a 10 N elbow stop); ``SolverConfig.grasp_sweeps`` adds sweeps over the springs near the grasp.
 
 Forces are honest XPBD forces and keep Newton's third law exactly: a constraint's force is
 ``lambda * grad C / h^2``, so the garment's pull on the gripper is the sum of the reactions on the
@@ -58,6 +60,11 @@ class SolverConfig:
     # in one substep; a blow-up runs far past 20 m/s within a step or two.
     max_speed: float = 20.0
     max_penetration: float = 0.02  # m: deeper than this inside the arm has diverged
+    # Extra sweeps per substep over the springs near the grasp, where the garment's whole load
+    # funnels into the pinch and one sweep leaves the largest residual strain; `grasp_reach`:
+    # grid steps (rows or columns) from a pinched vertex that both ends of such a spring lie in.
+    grasp_sweeps: int = 0
+    grasp_reach: int = 2
     # "native": the C substep (CPU, float32); "torch": the same substep in torch operations (any
     # device; the reference); "auto": native on the CPU, torch elsewhere.
     backend: str = "auto"
@@ -65,6 +72,8 @@ class SolverConfig:
     def __post_init__(self) -> None:
         if self.substeps < 1:
             raise ValueError(f"SolverConfig.substeps must be >= 1, got {self.substeps}")
+        if self.grasp_sweeps < 0 or self.grasp_reach < 1:
+            raise ValueError("SolverConfig: grasp_sweeps must be >= 0 and grasp_reach >= 1")
         if not self.contact_thickness >= 0:
             raise ValueError("SolverConfig.contact_thickness must be >= 0")
         if self.backend not in ("auto", "native", "torch"):
@@ -149,6 +158,20 @@ def _colours(R: int, n: int) -> list[tuple[int, int, torch.Tensor]]:
         for c in (0, 1):
             out.append((blk, c, (r * n + j)[colour == c]))
     return out
+
+
+def _grasp_neighbourhood(pinned: torch.Tensor, reach: int) -> torch.Tensor:
+    """(R, n) grid vertices within ``reach`` rows and columns (columns wrap) of a pinned one."""
+    near = pinned.clone()
+    for dr in range(-reach, reach + 1):
+        for dj in range(-reach, reach + 1):
+            shifted = pinned.roll(dj, 1)
+            if dr > 0:
+                shifted = torch.cat([shifted.new_zeros(dr, shifted.shape[1]), shifted[:-dr]])
+            elif dr < 0:
+                shifted = torch.cat([shifted[-dr:], shifted.new_zeros(-dr, shifted.shape[1])])
+            near |= shifted
+    return near
 
 
 def _torch_substep(
@@ -250,19 +273,28 @@ class ClothSolver:
         self._free = (~pinned).float().to(self.device)  # (V,)
         self._free_mask = (~self._pinned)[:, None, None]  # (V, 1, 1) bool
         starts = torch.cumsum(torch.tensor([0] + [(R - dr) * n for _, dr, _ in SPRING_GRID]), 0)
+        near = _grasp_neighbourhood(pinned.reshape(R, n), cfg.grasp_reach).flatten()
         self._sweep, table = [], []
-        for blk, _, first in _colours(R, n):
-            dr, dj = SPRING_GRID[blk][1:]
-            r, j = first // n, first % n
-            q = (r + dr) * n + (j + dj) % n
-            e = starts[blk] + first
-            keep = ~(pinned[first] & pinned[q])
-            a, q, e = first[keep], q[keep], e[keep]
-            sign = lambda p, s: (pinned[p].float() * s)[:, None, None].to(self.device)  # noqa: E731
-            dev = lambda t: t.to(self.device)  # noqa: E731
-            self._sweep.append((dev(a), dev(q), dev(e), sign(a, -1.0), sign(q, 1.0)))
-            pin = pinned[a].int() + 2 * pinned[q].int()
-            table.append(torch.stack([a, q, e, pin], -1))
+        # The full sweep, then `grasp_sweeps` more over the colours' springs near the grasp
+        # (each colour still shares no vertex, so both backends keep Gauss-Seidel's order).
+        colours = _colours(R, n)
+        for sweep in range(1 + cfg.grasp_sweeps):
+            for blk, _, first in colours:
+                dr, dj = SPRING_GRID[blk][1:]
+                r, j = first // n, first % n
+                q = (r + dr) * n + (j + dj) % n
+                e = starts[blk] + first
+                keep = ~(pinned[first] & pinned[q])
+                if sweep > 0:
+                    keep &= near[first] & near[q]
+                    if not keep.any():
+                        continue
+                a, q, e = first[keep], q[keep], e[keep]
+                sign = lambda p, s: (pinned[p].float() * s)[:, None, None].to(self.device)  # noqa: E731
+                dev = lambda t: t.to(self.device)  # noqa: E731
+                self._sweep.append((dev(a), dev(q), dev(e), sign(a, -1.0), sign(q, 1.0)))
+                pin = pinned[a].int() + 2 * pinned[q].int()
+                table.append(torch.stack([a, q, e, pin], -1))
         # The native sweep's rows (a, q, e, pinned end: 0 none, 1 a, 2 q), in sweep order.
         self._table = torch.cat(table).to(torch.int32).contiguous()
         self._limits = torch.tensor([cfg.max_speed**2, -cfg.max_penetration], device=self.device)
