@@ -11,6 +11,10 @@ almost every vertex; ``--contact`` times the catch pull instead, after ``CONTACT
 that hook the seam on the fist (the sleeve then lies on the arm, as in most collected steps).
 
     python benchmarks/sim_throughput.py [--batch 1 8 32 128] [--reps 5] [--steps 10] [--contact]
+                                        [--grasp-sweeps N]
+
+``--grasp-sweeps N`` also times the solver with ``SolverConfig.grasp_sweeps = N`` (extra sweeps
+near the pinch) and reports its cost as the ratio of medians against the default, same run.
 """
 
 from __future__ import annotations
@@ -32,12 +36,19 @@ CONTACT_STEPS = 250  # 2.5 s of the catch pull at 0.1 m/s: the seam is on the fi
 
 
 def time_env(
-    batch: int, backend: str, steps: int, reps: int, device: str, contact: bool = False
+    batch: int,
+    backend: str,
+    steps: int,
+    reps: int,
+    device: str,
+    contact: bool = False,
+    grasp_sweeps: int = 0,
 ) -> list[float]:
     """Seconds per env step, one value per repetition (after one warm-up repetition)."""
     torch.set_num_threads(1)
     base = DressingConfig(scenario="catch" if contact else "full_arm", force_limit=1e3)
-    cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, backend=backend))
+    solver = dataclasses.replace(base.solver, backend=backend, grasp_sweeps=grasp_sweeps)
+    cfg = dataclasses.replace(base, solver=solver)
     env = DressingEnv(cfg, batch_size=batch, device=device)
     td = env.reset()
     action = torch.zeros(batch, keys.ACTION_DIM, device=device)
@@ -85,6 +96,9 @@ def main() -> None:
         "--torch-max-batch", type=int, default=1, help="largest B for the (slow) torch baseline"
     )
     p.add_argument("--contact", action="store_true", help="time the hooked catch pull")
+    p.add_argument(
+        "--grasp-sweeps", type=int, default=0, help="also time SolverConfig.grasp_sweeps=N"
+    )
     args = p.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     cores = os.cpu_count() or 1
@@ -99,6 +113,12 @@ def main() -> None:
                 ref = time_env(b, "torch", args.steps, args.reps, device, args.contact)
                 row["torch"] = summary(ref, b)
                 row["speedup_native_vs_torch"] = statistics.median(ref) / statistics.median(main)
+            if args.grasp_sweeps:
+                extra = time_env(
+                    b, fast, args.steps, args.reps, device, args.contact, args.grasp_sweeps
+                )
+                row[f"grasp_sweeps_{args.grasp_sweeps}"] = summary(extra, b)
+                row["grasp_sweeps_cost"] = statistics.median(extra) / statistics.median(main)
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
                     job = (b, fast, args.steps, args.reps, device, args.contact)
