@@ -173,6 +173,25 @@ def test_full_arm_straight_strain_bounded_while_aligned(full_arm_straight):
     assert log["strain"][aligned, 0].abs().quantile(0.99).item() < 0.10
 
 
+def test_full_arm_straight_strain_p99_under_3_percent_up_to_the_stop(full_arm_straight):
+    """Issue 10's p99 bound, loaded at the elbow: every step up to the 10 N stop."""
+    _, log = full_arm_straight
+    stop = int((~log["force"][:, 0].isnan()).sum()) - 1
+    assert bool(log["safety"][stop, 0]), "no stop: the pull never loaded the sleeve"
+    assert log["strain"][: stop + 1, 0].quantile(0.99, dim=-1).max().item() <= 0.03
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 10's max bound, not met by the default solver: the seam edge leaving the "
+    "pinch reads ~11 % at the elbow's stop (docs/results.md, twelfth session on issue 10)",
+)
+def test_full_arm_straight_strain_max_under_10_percent_up_to_the_stop(full_arm_straight):
+    _, log = full_arm_straight
+    stop = int((~log["force"][:, 0].isnan()).sum()) - 1
+    assert log["strain"][: stop + 1, 0].max().item() <= 0.10
+
+
 def test_grasp_sweeps_converge_the_seam_at_the_pinch():
     """The most stretched edge at the elbow's stop is the seam leaving the pinch, where the
     whole load funnels into the grasp and one sweep per substep leaves ~11 %; two more sweeps
