@@ -45,6 +45,11 @@ the elbow does so after ~6 s, so its states there are only in the data this way.
 part then starts mid-trial (the models begin it from a fresh recurrent state, as at any other
 trial start); a trial that failed before it is invalid all the same.
 
+``strain_up_to_force`` (optional; null or absent: off) checks the physics while collecting:
+``summary.json``'s ``edge_strain`` gives the quantiles and the largest of each step's p99 and
+max edge strain over every trial's steps before its gripper |F| first passes that force (the
+controller's 10 N stop in the recipes), so that a solver change shows up in the data it makes.
+
 Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``progress``,
 ``arm_in_sleeve``, ``part_force``, ``valid``, ``participant`` (chunk-unique id) and
 ``anthropometry`` (8 lengths, `ANTHROPOMETRY_RANGES` order).
@@ -613,9 +618,11 @@ def _strain_summary(chunks: list[dict[str, Any]]) -> dict[str, Any]:
         return {}
     out: dict[str, Any] = {"up_to_force_N": chunks[0]["up_to_force_N"]}
     out["steps"] = sum(c["steps"] for c in chunks)
+    if out["steps"] == 0:  # every trial ended before its first step counted
+        return {"edge_strain": out}
     for name in ("p99", "max"):
         counts = torch.tensor([c[f"{name}_histogram"] for c in chunks]).sum(0)
-        cumulative = counts.cumsum(0) / max(int(counts.sum()), 1)
+        cumulative = counts.cumsum(0) / counts.sum()
         upper = (torch.arange(STRAIN_BINS) + 1) * STRAIN_BIN  # a bin's upper edge
         out[f"step_{name}"] = {
             **{
