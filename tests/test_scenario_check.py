@@ -52,6 +52,8 @@ def test_the_oracle_check_reports_each_horizon_and_participant():
     for row in report.values():
         assert [p["participant"] for p in row["per_participant"]] == [0, 1]
         assert row["success"] == 0.0  # 3 steps reach no elbow
+        for p in row["per_participant"]:  # and nothing else ended them
+            assert not (p["sim_error"] or p["gripper_collision"] or p["out_of_reach"])
 
 
 def test_an_unknown_scenario_or_count_is_a_user_error(tmp_path):

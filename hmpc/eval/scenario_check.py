@@ -33,7 +33,7 @@ from hmpc import keys
 from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
-from hmpc.envs.dressing.env import REACHED_ELBOW_X
+from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
 from hmpc.eval.rollout import run_row_groups
 from hmpc.mpc.oracle import OraclePolicy
 
@@ -133,7 +133,8 @@ def oracle_trials(
     """The oracle at each horizon (env steps) on every participant, all in one batched env;
     per horizon the success share and each participant's outcome and peak |F|."""
     n = len(participants)
-    flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.ARM_IN_SLEEVE, REACHED_ELBOW_X)
+    endings = (keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)  # what else ends a trial
+    flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.ARM_IN_SLEEVE, REACHED_ELBOW_X, *endings)
     _, _, final = run_row_groups(
         DressingConfig(scenario=scenario),
         participants,
@@ -160,6 +161,7 @@ def oracle_trials(
                     "stopped_at_10N": bool(final[keys.SAFETY_STOP][i * n + b]),
                     "reached_elbow_x": bool(final[REACHED_ELBOW_X][i * n + b]),
                     "arm_in_sleeve": bool(final[keys.ARM_IN_SLEEVE][i * n + b]),
+                    **{e: bool(final[e][i * n + b]) for e in endings},
                     "seconds": round(float(final["steps"][i * n + b]) * keys.CONTROL_DT, 2),
                 }
                 for b in range(n)
