@@ -46,6 +46,37 @@ def test_oracle_costs_are_true_rollouts_and_it_picks_the_minimum():
         torch.testing.assert_close(plan.costs[0, k], expected[0, 0], rtol=1e-4, atol=1e-4)
 
 
+def test_oracle_ranks_with_the_learned_controllers_clearance_constraint():
+    """From the recipe the oracle adds the same clearance cost as the learned MPC, computed
+    from the env's measured clearance: with the arm 2.5 cm below the gripper, a candidate
+    that keeps 3 cm after its hold wins over the cheaper ones that sink toward the skin."""
+    cfg = DressingConfig(scenario="full_arm", velocity_noise=0.0)
+    env = DressingEnv(cfg, batch_size=1)
+    env.reset()
+    plain = OraclePlanner(
+        cfg,
+        1,
+        CandidateSet.from_config(RECIPE["candidates"]),
+        HapticCost.from_config(RECIPE["cost"]),
+        RECIPE["horizon_steps"],
+    )
+    clear = OraclePlanner.from_recipe(RECIPE, cfg, 1)
+    assert clear.clearance is not None
+    state = env.get_state()
+    state["observation", keys.ARM_CLEARANCE] = torch.tensor([[0.025]])
+    state["observation", keys.ARM_NORMAL] = torch.tensor([[0.0, 0.0, 1.0]])
+    before = plain.plan_from_state(state, list(env.participants))
+    after = clear.plan_from_state(state, list(env.participants))
+    actions = clear.candidates
+    expected = clear.clearance(
+        torch.tensor([[0.025]]), torch.tensor([[0.0, 0.0, 1.0]]), actions[None]
+    )
+    torch.testing.assert_close(after.costs - before.costs, expected, rtol=1e-5, atol=1e-3)
+    keeps_clear = 0.025 + clear.clearance.hold_s * actions[:, 2] >= 0.03
+    assert keeps_clear.any() and not keeps_clear[before.index[0]]
+    assert keeps_clear[after.index[0]]
+
+
 @pytest.mark.slow  # 1,500 steps with 28 clones per decision: ~2 min
 def test_oracle_controller_dresses_the_full_arm_past_the_elbow():
     """The cost and the 28 candidates can dress the default arm: scored on the true simulator

@@ -85,7 +85,6 @@ from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.eval.rollout import env_config, make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
-from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
 from hmpc.mpc.planner import FixedSetPlanner, Plan
@@ -186,6 +185,7 @@ class ExploringPlanner(FixedSetPlanner):
     Example:
         >>> from tensordict import TensorDict
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
+        >>> from hmpc.mpc.cost import HapticCost
         >>> recipe = mpc_recipe("recipes/mpc.yaml")
         >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
         >>> env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]))
@@ -253,8 +253,7 @@ class ExploringOraclePolicy(OraclePolicy):
     Example:
         >>> from hmpc.envs import DressingConfig
         >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=2)
-        >>> planner = OraclePlanner(env.base_env.config, 2, CandidateSet.from_config(
-        ...     mpc_recipe("recipes/mpc.yaml")["candidates"]), HapticCost(), horizon_steps=1)
+        >>> planner = OraclePlanner.from_recipe("recipes/mpc.yaml", env.base_env.config, 2, 1)
         >>> policy = ExploringOraclePolicy(planner, env.base_env, 1.0, 0.0, torch.Generator())
         >>> env = env.append_transform(policy.make_tensordict_primer())
         >>> env.rollout(2, policy)[keys.ACTION].shape
@@ -316,17 +315,12 @@ def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPoli
 def oracle_driver(
     cfg: dict[str, Any], env: DressingEnv, generator: torch.Generator
 ) -> ExploringOraclePolicy:
-    """The oracle of ``cfg['mpc']`` (cost, candidates; the horizon ``cfg['horizon_steps']``)
-    driving ``env`` with exploration; its shadow stops at the recipe's safety force."""
+    """The oracle of ``cfg['mpc']`` (cost, candidates, clearance; the horizon
+    ``cfg['horizon_steps']``) driving ``env`` with exploration; its shadow stops at the recipe's
+    safety force."""
     recipe = _decision_recipe(cfg, "oracle")
     shadow = dataclasses.replace(env.config, force_limit=float(recipe["safety"]["max_force"]))
-    planner = OraclePlanner(
-        shadow,
-        env.batch_size[0],
-        CandidateSet.from_config(recipe["candidates"]),
-        HapticCost.from_config(recipe["cost"]),
-        cfg["horizon_steps"],
-    )
+    planner = OraclePlanner.from_recipe(recipe, shadow, env.batch_size[0], cfg["horizon_steps"])
     return ExploringOraclePolicy(planner, env, cfg["epsilon"], cfg["action_noise"], generator)
 
 

@@ -33,8 +33,6 @@ from hmpc import keys
 from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.eval.rollout import episode_summary, make_env, run_episodes
-from hmpc.mpc.candidates import CandidateSet
-from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.oracle import OraclePlanner
 from hmpc.mpc.policy import HapticMPCPolicy, mpc_recipe
 
@@ -77,13 +75,7 @@ def score_decisions(
     recipe = mpc_recipe(recipe)
     policies = {name: HapticMPCPolicy.from_recipe(recipe, model) for name, model in models.items()}
     env = make_env(DressingConfig(scenario=scenario), policies[driver], trials, seed=seed)
-    oracle = OraclePlanner(
-        env.base_env.config,
-        trials,
-        CandidateSet.from_config(recipe["candidates"]),
-        HapticCost.from_config(recipe["cost"]),
-        int(recipe["horizon_steps"]),
-    )
+    oracle = OraclePlanner.from_recipe(recipe, env.base_env.config, trials)
     scorer = _DecisionScorer(policies, driver, oracle, env.base_env)
     rollout = run_episodes(env, scorer, max_steps)
     success = episode_summary(rollout, [keys.SUCCESS])[keys.SUCCESS]

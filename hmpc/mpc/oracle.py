@@ -4,8 +4,11 @@ It has the learned planner's job (pick one of the 28 candidates by J) but replac
 simulator itself: each env's exact state is cloned once per candidate into a shadow
 `DressingEnv`, every candidate is rolled out for the horizon without velocity noise, and J is
 computed from the true force map at ``t + H``; candidates whose rollout ends the trial (10 N
-stop, gripper-arm collision, divergence, reach) rank last. It is the upper bound for the
-learned model and the check of whether the cost and the candidate set can dress the arm at all.
+stop, gripper-arm collision, divergence, reach) rank last. The recipe's clearance constraint
+(`hmpc.mpc.clearance`) is added to J as for the learned controller: it reads the env's measured
+clearance and normal, not the models, so that the oracle differs from the learned MPC only in
+F o G. It is the upper bound for the learned model and the check of whether the cost and the
+candidate set can dress the arm at all.
 :class:`OraclePolicy` runs it with Algorithm 1's timing behind the same safety monitor.
 """
 
@@ -23,6 +26,7 @@ from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.candidates import CandidateSet
+from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.policy import DecisionPolicy, mpc_recipe
 from hmpc.mpc.safety import SafetyMonitor
@@ -61,14 +65,36 @@ class OraclePlanner:
         candidates: CandidateSet,
         cost: HapticCost,
         horizon_steps: int = keys.STEPS_PER_DECISION,
+        clearance: ClearanceConstraint | None = None,
     ):
         if horizon_steps < 1:
             raise ValueError(f"horizon_steps must be >= 1, got {horizon_steps}")
         self.candidates, self.cost, self.horizon = candidates.actions, cost, horizon_steps
+        self.clearance = clearance
         self.k = len(self.candidates)
         self.batch_size = batch_size
         quiet = dataclasses.replace(config, velocity_noise=0.0)
         self.shadow = DressingEnv(quiet, batch_size=batch_size * self.k)
+
+    @classmethod
+    def from_recipe(
+        cls,
+        recipe: Mapping | str | Path,
+        config: DressingConfig,
+        batch_size: int,
+        horizon_steps: int | None = None,
+    ) -> OraclePlanner:
+        """Candidates, cost J, clearance constraint and horizon (unless given) of
+        ``recipes/mpc.yaml``, for ``batch_size`` envs of ``config``."""
+        recipe = mpc_recipe(recipe)
+        return cls(
+            config,
+            batch_size,
+            CandidateSet.from_config(recipe["candidates"]),
+            HapticCost.from_config(recipe["cost"]),
+            horizon_steps or recipe["horizon_steps"],
+            ClearanceConstraint.from_config(recipe["clearance"], recipe["replan_every"]),
+        )
 
     def plan(self, env: DressingEnv) -> OraclePlan:
         """The minimum-J candidate for every env of ``env``, from its current state."""
@@ -99,6 +125,11 @@ class OraclePlanner:
         force_map = td[keys.FORCE_MAP].reshape(B, K, keys.N_TAXELS)
         yaw = state["observation", keys.MEASUREMENT][:, keys.YAW]  # (B, 1): psi_t, as measured
         costs = self.cost(force_map, actions.reshape(B, K, keys.ACTION_DIM), self.horizon, yaw)
+        if self.clearance is not None:
+            obs = state["observation"]
+            costs = costs + self.clearance(
+                obs[keys.ARM_CLEARANCE], obs[keys.ARM_NORMAL], candidates.expand(B, K, -1)
+            )
         # The simulator knows which candidates end the trial: they rank after all others.
         failed = failed.reshape(B, K)
         index = torch.where(failed & ~failed.all(-1, keepdim=True), torch.inf, costs).argmin(-1)
@@ -140,13 +171,8 @@ class OraclePolicy(DecisionPolicy):
         """Cost, candidates, horizon (unless given), timing and safety from ``recipes/mpc.yaml``;
         the oracle plans for ``rows`` (default: all) of ``env``."""
         recipe = mpc_recipe(recipe)
-        planner = OraclePlanner(
-            env.config,
-            len(range(env.batch_size[0])[rows or slice(None)]),
-            CandidateSet.from_config(recipe["candidates"]),
-            HapticCost.from_config(recipe["cost"]),
-            horizon_steps or recipe["horizon_steps"],
-        )
+        batch = len(range(env.batch_size[0])[rows or slice(None)])
+        planner = OraclePlanner.from_recipe(recipe, env.config, batch, horizon_steps)
         safety = SafetyMonitor.from_config(recipe["safety"])
         return cls(planner, safety, env, rows, recipe["replan_every"])
 
