@@ -278,6 +278,8 @@ class ClothSolver:
         # The full sweep, then `grasp_sweeps` more over the colours' springs near the grasp
         # (each colour still shares no vertex, so both backends keep Gauss-Seidel's order).
         colours = _colours(R, n)
+        sign = lambda p, s: (pinned[p].float() * s)[:, None, None].to(self.device)  # noqa: E731
+        dev = lambda t: t.to(self.device)  # noqa: E731
         for sweep in range(1 + cfg.grasp_sweeps):
             for blk, _, first in colours:
                 dr, dj = SPRING_GRID[blk][1:]
@@ -290,8 +292,6 @@ class ClothSolver:
                     if not keep.any():
                         continue
                 a, q, e = first[keep], q[keep], e[keep]
-                sign = lambda p, s: (pinned[p].float() * s)[:, None, None].to(self.device)  # noqa: E731
-                dev = lambda t: t.to(self.device)  # noqa: E731
                 self._sweep.append((dev(a), dev(q), dev(e), sign(a, -1.0), sign(q, 1.0)))
                 pin = pinned[a].int() + 2 * pinned[q].int()
                 table.append(torch.stack([a, q, e, pin], -1))

@@ -564,6 +564,11 @@ class DressingEnv(EnvBase):
         length = torch.linalg.vector_norm(self._x[e[:, 0]] - self._x[e[:, 1]], dim=-1)
         return (length / self.mesh.stretch_rest.to(self.device, torch.float32)[:, None] - 1).T
 
+    def edge_strain_p99_max(self) -> torch.Tensor:
+        """(B, 2) each env's 99th percentile and largest edge strain (`edge_strain`)."""
+        strain = self.edge_strain()
+        return torch.stack([strain.quantile(0.99, 1), strain.amax(1)], 1)
+
     def arm_signed_distance(self) -> torch.Tensor:
         """(B, V) distance of each cloth vertex to the arm's surface (negative inside)."""
         sdf, _ = self._colliders.signed_distance(self._x)

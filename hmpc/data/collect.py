@@ -347,15 +347,14 @@ class FixedLengthTrials(Transform):
 
 class EdgeStrainReadout(Transform):
     """Writes the cloth's edge strain after every step: ``edge_strain`` = (p99, max) over the
-    edges of each env (``DressingEnv.edge_strain``), a physics check, not training data."""
+    edges of each env (``DressingEnv.edge_strain_p99_max``), a physics check, not training data."""
 
     def __init__(self, sim: DressingEnv) -> None:
         super().__init__(in_keys=[], out_keys=[EDGE_STRAIN])
         self.sim = sim
 
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        strain = self.sim.edge_strain()
-        next_tensordict.set(EDGE_STRAIN, torch.stack([strain.quantile(0.99, 1), strain.amax(1)], 1))
+        next_tensordict.set(EDGE_STRAIN, self.sim.edge_strain_p99_max())
         return next_tensordict
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -614,10 +613,10 @@ def _strain_summary(chunks: list[dict[str, Any]]) -> dict[str, Any]:
     out["steps"] = sum(c["steps"] for c in chunks)
     if out["steps"] == 0:  # every trial ended before its first step counted
         return {"edge_strain": out}
+    upper = (torch.arange(STRAIN_BINS) + 1) * STRAIN_BIN  # each bin's upper edge
     for name in ("p99", "max"):
         counts = torch.tensor([c[f"{name}_histogram"] for c in chunks]).sum(0)
         cumulative = counts.cumsum(0) / counts.sum()
-        upper = (torch.arange(STRAIN_BINS) + 1) * STRAIN_BIN  # a bin's upper edge
         out[f"step_{name}"] = {
             **{
                 f"p{q:g}": round(float(upper[int((cumulative < q / 100).sum())]), 4)

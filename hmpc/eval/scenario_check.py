@@ -77,8 +77,7 @@ def straight_pulls(
         travel = meas[:, 0] - start_x
         live = ~done
         travel_1n = torch.where(live & travel_1n.isnan() & (force > 1.0), travel, travel_1n)
-        s = env.edge_strain()
-        now_strain = torch.stack([s.quantile(0.99, 1), s.amax(1)], 1)
+        now_strain = env.edge_strain_p99_max()
         strain = torch.where(live[:, None], torch.maximum(strain, now_strain), strain)
         now = {
             "x": meas[:, 0],
