@@ -70,6 +70,7 @@ from hmpc.modules import (
     Normalizer,
     checkpoint_payload,
     module_from_payload,
+    read_checkpoint,
     save_checkpoint,
 )
 
@@ -99,6 +100,9 @@ def default_config(kind: str) -> dict:
     _check_kind(kind)
     return {
         "seed": 0,  # weight init and mini-batch order
+        # A checkpoint of the same kind and architecture to fine-tune (its weights and
+        # normalisers, e.g. after a change of physics); None: fresh weights.
+        "init_from": None,
         "device": "cpu",
         "model": {
             "hidden_size": 50,
@@ -152,6 +156,11 @@ def _merge(base: dict, update: Mapping, prefix: str) -> None:
         if key not in base:
             raise UserError(f"unknown config key {name!r}")
         default = base[key]
+        if key == "init_from" and not prefix:  # a path or None
+            if value is not None and not isinstance(value, str):
+                raise UserError(f"config key 'init_from' must be a checkpoint path, got {value!r}")
+            base[key] = value
+            continue
         if isinstance(default, dict):
             if not isinstance(value, Mapping):
                 raise UserError(f"config key {name!r} must be a mapping, got {value!r}")
@@ -370,6 +379,29 @@ def train_predictor(
     return _fit(_PredictorTask, config, dataset, out_dir)
 
 
+def _warm_start(module: torch.nn.Module, path: str) -> torch.nn.Module:
+    """``module``'s architecture with the weights and normalisers of the checkpoint at ``path``.
+
+    The normalisers come with the weights, so training starts from exactly the function the
+    checkpoint computes; only the training settings (dropout included) are this recipe's.
+    """
+    payload = read_checkpoint(path)
+    if payload["kind"] != module.kind:
+        raise UserError(
+            f"init_from: {path} holds a {payload['kind']} checkpoint; this recipe trains the "
+            f"{module.kind}"
+        )
+    theirs = {k: v for k, v in payload["config"].items() if k != "dropout"}
+    ours = {k: v for k, v in module.config.items() if k != "dropout"}
+    if theirs != ours:
+        differ = sorted(k for k in ours.keys() | theirs.keys() if ours.get(k) != theirs.get(k))
+        raise UserError(
+            f"init_from: {path} has {', '.join(f'{k}={theirs.get(k)}' for k in differ)}, this "
+            f"recipe and data give {', '.join(f'{k}={ours.get(k)}' for k in differ)}"
+        )
+    return module_from_payload({**payload, "config": dict(module.config)}, module.kind)
+
+
 # --- the loop ------------------------------------------------------------------------------
 _Task = type[_EstimatorTask] | type[_PredictorTask]
 
@@ -403,6 +435,8 @@ def _fit(
     torch.manual_seed(config["seed"])
     if resume is None:
         module = task.build(config, train)
+        if config["init_from"] is not None:
+            module = _warm_start(module, config["init_from"])
     else:
         module = module_from_payload(resume["model"], task.kind)
     module = module.to(device)

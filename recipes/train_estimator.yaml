@@ -7,6 +7,7 @@ dataset: data/dressing          # directory of chunk_*/ memory-mapped TensorDict
 held_out_participants: recipes/participants.yaml  # refuse data on these arms (null: no check)
 out_dir: outputs/train/estimator
 seed: 0                         # weight init and mini-batch order
+init_from: null                 # a checkpoint to fine-tune (weights and normalisers); null: fresh
 device: cpu
 model:
   hidden_size: 50               # paper: 3 LSTM layers x 50 cells, linear head

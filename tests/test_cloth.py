@@ -98,7 +98,9 @@ def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
 @pytest.mark.parametrize("grasp_sweeps", [0, 2])
 def test_native_backend_matches_the_torch_reference(grasp_sweeps):
     """The C substep and the torch one take the same steps, in contact and under load (with
-    the extra sweeps near the grasp too)."""
+    the extra sweeps near the grasp too). They differ by float32 rounding (~1e-5 m after one
+    step), which contact with the rod amplifies: up to ~2e-4 m after 12 steps of the
+    one-vertex pinch, whose opening swings more freely."""
     cfg = SolverConfig(substeps=8, grasp_sweeps=grasp_sweeps)
     states = []
     for backend in ("native", "torch"):
@@ -115,7 +117,7 @@ def test_native_backend_matches_the_torch_reference(grasp_sweeps):
         states.append((x, outs))
     (x_n, out_n), (x_t, out_t) = states
     assert (out_n[-1].contact_force.abs().sum() > 0).item(), "no contact: the test tests nothing"
-    assert torch.allclose(x_n, x_t, atol=1e-4)
+    assert torch.allclose(x_n, x_t, atol=3e-4)
     for a, b in zip(out_n, out_t, strict=True):
         assert torch.allclose(a.gripper_force, b.gripper_force, atol=2e-3, rtol=1e-3)
         assert torch.allclose(a.gripper_torque, b.gripper_torque, atol=1e-3, rtol=1e-3)

@@ -181,31 +181,10 @@ def test_full_arm_straight_strain_p99_under_3_percent_up_to_the_stop(full_arm_st
     assert log["strain"][: stop + 1, 0].quantile(0.99, dim=-1).max().item() <= 0.03
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 10's max bound, not met by the default solver: the seam edge leaving the "
-    "pinch reads ~11 % at the elbow's stop (docs/results.md, twelfth session on issue 10)",
-)
 def test_full_arm_straight_strain_max_under_10_percent_up_to_the_stop(full_arm_straight):
     _, log = full_arm_straight
     stop = int((~log["force"][:, 0].isnan()).sum()) - 1
     assert log["strain"][: stop + 1, 0].max().item() <= 0.10
-
-
-def test_grasp_sweeps_converge_the_seam_at_the_pinch():
-    """The most stretched edge at the elbow's stop is the seam leaving the pinch, where the
-    whole load funnels into the grasp and one sweep per substep leaves ~11 %; two more sweeps
-    near the grasp (SolverConfig.grasp_sweeps) bring it under the woven fabric's 10 %, and the
-    elbow still catches. (They also let the catch's seam ride over the fist: docs/results.md.)"""
-    base = DressingConfig(scenario="full_arm", velocity_noise=0.0)
-    cfg = dataclasses.replace(base, solver=dataclasses.replace(base.solver, grasp_sweeps=2))
-    env = DressingEnv(cfg, batch_size=1)
-    log = run(env, straight(), 900)
-    stop = int((~log["force"][:, 0].isnan()).sum()) - 1
-    assert bool(log["safety"][stop, 0])
-    elbow_x = float(env.participants[0].joints()["elbow"][0])
-    assert elbow_x < log["pos"][stop, 0, 0].item() < elbow_x + 0.2
-    assert log["strain"][: stop + 1, 0].max().item() < 0.10
 
 
 def test_no_vertex_inside_the_arm(full_arm_straight):

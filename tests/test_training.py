@@ -434,6 +434,36 @@ def test_interrupted_run_resumes_to_the_same_result(dataset, tmp_path):
     assert len((tmp_path / "resumed" / "log.jsonl").read_text().splitlines()) == 1
 
 
+def _log(out: Path) -> list[dict]:
+    return [json.loads(line) for line in (out / "log.jsonl").read_text().splitlines()]
+
+
+def test_init_from_fine_tunes_the_checkpoint_and_refuses_another_architecture(dataset, tmp_path):
+    config = {"model": TINY, "log": QUIET, "optim": {"lr": 1e-2}, "train": {"max_epochs": 30}}
+    source = train_predictor(config, dataset, tmp_path / "source")
+    best = min(r["val_loss"] for r in _log(tmp_path / "source"))
+    # A step too small to move the weights: the warm start's first validation loss is the
+    # checkpoint's, a fresh start's is not; the recipe's dropout replaces the checkpoint's.
+    still = {**config, "optim": {"lr": 1e-12}, "train": {"max_epochs": 1}}
+    model = {**TINY, "dropout": 0.2}
+    warm = train_predictor(
+        {**still, "model": model, "init_from": str(source)}, dataset, tmp_path / "warm"
+    )
+    train_predictor({**still, "model": model}, dataset, tmp_path / "cold")
+    assert _log(tmp_path / "warm")[0]["val_loss"] == pytest.approx(best, rel=1e-5)
+    assert _log(tmp_path / "cold")[0]["val_loss"] > 1.5 * best
+    assert read_checkpoint(warm)["config"]["dropout"] == 0.2
+    assert read_checkpoint(warm)["recipe"]["init_from"] == str(source)
+    with pytest.raises(UserError, match="init_from: .* has hidden_size=8, .* hidden_size=16"):
+        train_predictor(
+            {**still, "model": {"hidden_size": 16, "num_layers": 1}, "init_from": str(source)},
+            dataset,
+            tmp_path / "wider",
+        )
+    with pytest.raises(UserError, match="holds a predictor checkpoint; this recipe trains the estimator"):
+        train_estimator({**still, "init_from": str(source)}, dataset, tmp_path / "kind")
+
+
 def test_early_stopping_stops_on_validation_loss(dataset, tmp_path):
     config = {
         "model": TINY,

@@ -11,7 +11,8 @@ bending are material parameters, not iteration artefacts: with 2e4 N/m woven fab
 substeps of 0.125 ms a hooked seam carries 10 N at a few per cent of strain (measured on the
 hook tests in tests/test_cloth.py), where 20 substeps left 25 %. Where the whole load funnels
 into the pinch, one sweep leaves the largest residual (the seam edge leaving the grasp, ~11 % at
-a 10 N elbow stop); ``SolverConfig.grasp_sweeps`` adds sweeps over the springs near the grasp.
+a 10 N elbow stop); ``SolverConfig.grasp_sweeps`` (default 2) adds sweeps over the springs near
+the grasp, which bring it to ~5 %.
 
 Forces are honest XPBD forces and keep Newton's third law exactly: a constraint's force is
 ``lambda * grad C / h^2``, so the garment's pull on the gripper is the sum of the reactions on the
@@ -63,7 +64,7 @@ class SolverConfig:
     # Extra sweeps per substep over the springs near the grasp, where the garment's whole load
     # funnels into the pinch and one sweep leaves the largest residual strain; `grasp_reach`:
     # grid steps (rows or columns) from a pinched vertex that both ends of such a spring lie in.
-    grasp_sweeps: int = 0
+    grasp_sweeps: int = 2
     grasp_reach: int = 2
     # "native": the C substep (CPU, float32); "torch": the same substep in torch operations (any
     # device; the reference); "auto": native on the CPU, torch elsewhere.

@@ -14,8 +14,8 @@ Geometry (metres, in the gripper's frame with the armhole's top at the origin):
   meets the fist; sewn into the gown body it keeps its shape, so a hooked seam carries load at
   once (the opening cannot simply fold away).
 - The gripper pinches the top of the armhole: ``2 * grasp_half_width + 1`` seam vertices and the
-  fabric just behind (sleeve) and above (gown) them. Holding an arc, not a point, fixes the
-  opening's orientation so that it faces the fist.
+  fabric just behind (sleeve) and above (gown) them. The default is one seam vertex, a
+  fingertip's pinch: the opening hangs from it and faces the fist.
 
 Material (SI units; woven cotton/poly gown fabric, 120 g/m^2):
 
@@ -93,7 +93,10 @@ class GarmentConfig:
     # every catch and 0.65 holds it (docs/results.md).
     friction: float = 0.65
     damping: float = 1.0  # 1/s, air drag
-    grasp_half_width: int = 2
+    # One pinched seam vertex (2.9 cm of seam), as near a PR2 fingertip as the mesh allows; with
+    # the grasp's springs converged (SolverConfig.grasp_sweeps) a wider arc holds the opening so
+    # stiffly that the hooked seam rides up over the fist (docs/results.md, thirteenth session).
+    grasp_half_width: int = 0
 
     def __post_init__(self) -> None:
         if self.n_around % 4 != 0 or self.n_around < 8:
