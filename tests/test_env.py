@@ -5,7 +5,6 @@ Each scripted trajectory runs once per module (fixtures) and several tests read 
 
 from __future__ import annotations
 
-import dataclasses
 import math
 
 import pytest

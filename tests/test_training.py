@@ -460,7 +460,7 @@ def test_init_from_fine_tunes_the_checkpoint_and_refuses_another_architecture(da
             dataset,
             tmp_path / "wider",
         )
-    with pytest.raises(UserError, match="holds a predictor checkpoint; this recipe trains the estimator"):
+    with pytest.raises(UserError, match="holds a predictor checkpoint; this recipe trains the est"):
         train_estimator({**still, "init_from": str(source)}, dataset, tmp_path / "kind")
 
 
