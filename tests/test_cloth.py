@@ -82,7 +82,7 @@ def test_hooked_on_a_rod_the_fabric_barely_stretches(rod_pull):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10's target, not met: 1 -> 10 N takes 7.9 cm; the opening turns and folds "
+    reason="issue 10's target, not met: 1 -> 10 N takes 9.0 cm; the opening turns and folds "
     "about the grasp before the fabric to the rod is taut (docs/results.md, Physics)",
 )
 def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):

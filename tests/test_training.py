@@ -439,13 +439,14 @@ def _log(out: Path) -> list[dict]:
 
 
 def test_init_from_fine_tunes_the_checkpoint_and_refuses_another_architecture(dataset, tmp_path):
-    config = {"model": TINY, "log": QUIET, "optim": {"lr": 1e-2}, "train": {"max_epochs": 30}}
+    two = {"hidden_size": 8, "num_layers": 2}  # dropout acts between LSTM layers
+    config = {"model": two, "log": QUIET, "optim": {"lr": 1e-2}, "train": {"max_epochs": 30}}
     source = train_predictor(config, dataset, tmp_path / "source")
     best = min(r["val_loss"] for r in _log(tmp_path / "source"))
     # A step too small to move the weights: the warm start's first validation loss is the
     # checkpoint's, a fresh start's is not; the recipe's dropout replaces the checkpoint's.
     still = {**config, "optim": {"lr": 1e-12}, "train": {"max_epochs": 1}}
-    model = {**TINY, "dropout": 0.2}
+    model = {**two, "dropout": 0.2}
     warm = train_predictor(
         {**still, "model": model, "init_from": str(source)}, dataset, tmp_path / "warm"
     )
@@ -456,7 +457,7 @@ def test_init_from_fine_tunes_the_checkpoint_and_refuses_another_architecture(da
     assert read_checkpoint(warm)["recipe"]["init_from"] == str(source)
     with pytest.raises(UserError, match="init_from: .* has hidden_size=8, .* hidden_size=16"):
         train_predictor(
-            {**still, "model": {"hidden_size": 16, "num_layers": 1}, "init_from": str(source)},
+            {**still, "model": {"hidden_size": 16, "num_layers": 2}, "init_from": str(source)},
             dataset,
             tmp_path / "wider",
         )
