@@ -14,7 +14,8 @@ that hook the seam on the fist (the sleeve then lies on the arm, as in most coll
                                         [--grasp-sweeps N]
 
 ``--grasp-sweeps N`` also times the solver with ``SolverConfig.grasp_sweeps = N`` (extra sweeps
-near the pinch) and reports its cost as the ratio of medians against the default, same run.
+near the pinch; the default is 2, so ``--grasp-sweeps 0`` gives the solver without them) and
+reports the default's cost against it as the ratio of medians, same run.
 """
 
 from __future__ import annotations
@@ -42,12 +43,15 @@ def time_env(
     reps: int,
     device: str,
     contact: bool = False,
-    grasp_sweeps: int = 0,
+    grasp_sweeps: int | None = None,
 ) -> list[float]:
-    """Seconds per env step, one value per repetition (after one warm-up repetition)."""
+    """Seconds per env step, one value per repetition (after one warm-up repetition);
+    ``grasp_sweeps`` None: the default solver's."""
     torch.set_num_threads(1)
     base = DressingConfig(scenario="catch" if contact else "full_arm", force_limit=1e3)
-    solver = dataclasses.replace(base.solver, backend=backend, grasp_sweeps=grasp_sweeps)
+    solver = dataclasses.replace(base.solver, backend=backend)
+    if grasp_sweeps is not None:
+        solver = dataclasses.replace(solver, grasp_sweeps=grasp_sweeps)
     cfg = dataclasses.replace(base, solver=solver)
     env = DressingEnv(cfg, batch_size=batch, device=device)
     td = env.reset()
@@ -97,7 +101,7 @@ def main() -> None:
     )
     p.add_argument("--contact", action="store_true", help="time the hooked catch pull")
     p.add_argument(
-        "--grasp-sweeps", type=int, default=0, help="also time SolverConfig.grasp_sweeps=N"
+        "--grasp-sweeps", type=int, default=None, help="also time SolverConfig.grasp_sweeps=N"
     )
     args = p.parse_args()
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
@@ -113,12 +117,15 @@ def main() -> None:
                 ref = time_env(b, "torch", args.steps, args.reps, device, args.contact)
                 row["torch"] = summary(ref, b)
                 row["speedup_native_vs_torch"] = statistics.median(ref) / statistics.median(main)
-            if args.grasp_sweeps:
-                extra = time_env(
+            if args.grasp_sweeps is not None:
+                other = time_env(
                     b, fast, args.steps, args.reps, device, args.contact, args.grasp_sweeps
                 )
-                row[f"grasp_sweeps_{args.grasp_sweeps}"] = summary(extra, b)
-                row["grasp_sweeps_cost"] = statistics.median(extra) / statistics.median(main)
+                row[f"grasp_sweeps_{args.grasp_sweeps}"] = summary(other, b)
+                # time per step of the default solver over that of grasp_sweeps=N
+                row["default_vs_grasp_sweeps_N"] = statistics.median(main) / statistics.median(
+                    other
+                )
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
                     job = (b, fast, args.steps, args.reps, device, args.contact)
