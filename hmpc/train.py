@@ -156,9 +156,9 @@ def _merge(base: dict, update: Mapping, prefix: str) -> None:
         if key not in base:
             raise UserError(f"unknown config key {name!r}")
         default = base[key]
-        if key == "init_from" and not prefix:  # a path or None
+        if default is None:  # an optional path (init_from): a string or null
             if value is not None and not isinstance(value, str):
-                raise UserError(f"config key 'init_from' must be a checkpoint path, got {value!r}")
+                raise UserError(f"config key {name!r} must be a path or null, got {value!r}")
             base[key] = value
             continue
         if isinstance(default, dict):

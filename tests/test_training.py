@@ -64,6 +64,7 @@ def dataset() -> TensorDict:
         ({"split": {"val_fraction": 0.0}}, "'split.val_fraction' has an invalid value"),
         ({"split": {"val_fraction": 0.5, "test_fraction": 0.5}}, "must be < 1"),
         ({"log": {"logger": "tensorboard"}}, "'log.logger' has an invalid value"),
+        ({"init_from": 3}, "'init_from' must be a path or null"),
     ],
 )
 def test_bad_config_raises_naming_the_key(config, match):
