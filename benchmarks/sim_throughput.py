@@ -123,9 +123,8 @@ def main() -> None:
                 )
                 row[f"grasp_sweeps_{args.grasp_sweeps}"] = summary(other, b)
                 # time per step of the default solver over that of grasp_sweeps=N
-                row["default_vs_grasp_sweeps_N"] = statistics.median(main) / statistics.median(
-                    other
-                )
+                cost = statistics.median(main) / statistics.median(other)
+                row[f"default_vs_grasp_sweeps_{args.grasp_sweeps}"] = cost
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
                     job = (b, fast, args.steps, args.reps, device, args.contact)
