@@ -5,6 +5,7 @@ Each scripted trajectory runs once per module (fixtures) and several tests read 
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import pytest
@@ -184,6 +185,23 @@ def test_full_arm_straight_strain_max_under_10_percent_up_to_the_stop(full_arm_s
     _, log = full_arm_straight
     stop = int((~log["force"][:, 0].isnan()).sum()) - 1
     assert log["strain"][: stop + 1, 0].max().item() <= 0.10
+
+
+def test_the_grasp_sweeps_relieve_the_seam_at_the_pinch(full_arm_straight):
+    """Where the whole load funnels into the pinch one sweep per substep leaves the largest
+    residual; the default's two extra sweeps there (SolverConfig.grasp_sweeps) take the elbow
+    pull's most stretched edge from ~7.4 % to ~4.5 % (docs/results.md, thirteenth session)."""
+    base = DressingConfig(scenario="full_arm", velocity_noise=0.0)
+    assert base.solver.grasp_sweeps == 2
+    one_sweep = dataclasses.replace(base, solver=dataclasses.replace(base.solver, grasp_sweeps=0))
+    log = run(DressingEnv(one_sweep, batch_size=1), straight(), 900)
+    _, default = full_arm_straight
+    worst = []
+    for trial in (log, default):
+        stop = int((~trial["force"][:, 0].isnan()).sum()) - 1
+        assert bool(trial["safety"][stop, 0])  # both reach the elbow's 10 N stop
+        worst.append(trial["strain"][: stop + 1, 0].max().item())
+    assert worst[1] < 0.7 * worst[0]
 
 
 def test_no_vertex_inside_the_arm(full_arm_straight):
