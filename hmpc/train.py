@@ -73,6 +73,7 @@ from hmpc.modules import (
     read_checkpoint,
     save_checkpoint,
 )
+from hmpc.runtime.participants import load_participants
 
 __all__ = [
     "TARGET_FORCE_MAP",
@@ -253,8 +254,6 @@ def train_from_recipe(recipe_path: str | Path, overrides: Mapping | None = None)
 
 def _refuse_held_out(dataset: TensorDictBase, participants_path: str | Path) -> None:
     """:class:`UserError` if a trial of ``dataset`` is on an arm of the participants file."""
-    from hmpc.eval.scenario_check import load_participants
-
     if ANTHROPOMETRY not in dataset.keys():
         raise UserError(
             f"held_out_participants: the dataset has no {ANTHROPOMETRY!r} entry, so its arms "

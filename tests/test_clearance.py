@@ -7,10 +7,10 @@ from mpc_fakes import KinematicModel, measurement_at, recipe
 from hmpc import keys
 from hmpc.envs import DressingConfig
 from hmpc.envs.dressing.env import GRIPPER_CLEARANCE, GRIPPER_COLLISION
-from hmpc.eval.rollout import make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.policy import HapticMPCController, HapticMPCPolicy
+from hmpc.runtime.rollout import make_env, run_episodes
 
 UP = torch.tensor([[0.0, 0.0, 1.0]])
 

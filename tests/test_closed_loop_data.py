@@ -19,8 +19,6 @@ from hmpc.data.collect import ExploringPlanner, check_collect_config, collect, m
 from hmpc.data.dataset import dataset_fingerprint, held_out_trials, load_dataset, split_trials
 from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
-from hmpc.eval.rollout import env_config
-from hmpc.eval.scenario_check import load_participants
 from hmpc.eval.select import select_models
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.cost import HapticCost
@@ -28,6 +26,8 @@ from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner
 from hmpc.mpc.planner import FixedSetPlanner
 from hmpc.mpc.policy import mpc_recipe
+from hmpc.runtime.participants import load_participants
+from hmpc.runtime.rollout import env_config
 from hmpc.train import train_from_recipe
 
 ROOT = Path(__file__).parents[1]

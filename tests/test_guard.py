@@ -12,8 +12,8 @@ from hmpc import keys
 from hmpc.data.guard import GUARDED, ExplorationGuard
 from hmpc.envs import DressingConfig
 from hmpc.envs.dressing.env import GRIPPER_CLEARANCE, GRIPPER_COLLISION
-from hmpc.eval.rollout import make_env, run_episodes
 from hmpc.mpc.scripted import StraightLinePolicy
+from hmpc.runtime.rollout import make_env, run_episodes
 
 
 def _guard(**kw) -> ExplorationGuard:

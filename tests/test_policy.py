@@ -14,11 +14,11 @@ from torchrl.envs import ParallelEnv
 from hmpc import keys
 from hmpc.config import load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
-from hmpc.eval.rollout import RowGroups, episode_summary, make_env, run_episodes
 from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
 from hmpc.mpc.planner import plan_decision
 from hmpc.mpc.policy import HapticMPCPolicy
 from hmpc.mpc.scripted import StraightLinePolicy
+from hmpc.runtime.rollout import RowGroups, episode_summary, make_env, run_episodes
 
 RECIPE = Path(__file__).parents[1] / "recipes" / "mpc.yaml"
 CONFIG = DressingConfig(scenario="catch")

@@ -18,8 +18,8 @@ from hmpc.eval.render import (
     record_trial,
     render_trajectory,
 )
-from hmpc.eval.rollout import make_env
 from hmpc.mpc.scripted import StraightLinePolicy
+from hmpc.runtime.rollout import make_env
 
 ROOT = Path(__file__).parents[1]
 

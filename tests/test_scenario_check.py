@@ -6,7 +6,8 @@ import pytest
 
 from hmpc.cli import main
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES
-from hmpc.eval.scenario_check import load_participants, straight_pulls
+from hmpc.eval.scenario_check import straight_pulls
+from hmpc.runtime.participants import load_participants
 
 LISTS = "recipes/participants.yaml"
 

@@ -14,9 +14,9 @@ from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.scenarios import get_scenario
 from hmpc.eval import table1
-from hmpc.eval.scenario_check import load_participants
 from hmpc.eval.table1 import chunk_layout, in_workers, run_table1
 from hmpc.eval.table1_report import check_targets, format_markdown, summarize
+from hmpc.runtime.participants import load_participants
 
 ROOT = Path(__file__).parents[1]
 

@@ -83,7 +83,6 @@ from hmpc.data.guard import GUARDED, ExplorationGuard
 from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.eval.rollout import env_config, make_env, run_episodes
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
@@ -95,6 +94,8 @@ from hmpc.mpc.policy import (
     model_env_from_recipe,
     mpc_recipe,
 )
+from hmpc.runtime.participants import load_participants
+from hmpc.runtime.rollout import env_config, make_env, run_episodes
 
 DRIVERS = ("random", "mpc", "oracle")
 # Keys every recipe has (driver: random when absent), then each driver's own.
@@ -326,8 +327,6 @@ def oracle_driver(
 
 def held_out_participants(cfg: dict[str, Any]) -> list[Anthropometry]:
     """Every participant of every list in ``cfg['held_out_participants']`` (none if unset)."""
-    from hmpc.eval.scenario_check import load_participants
-
     path = cfg.get("held_out_participants")
     if path is None:
         return []

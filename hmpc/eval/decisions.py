@@ -32,9 +32,9 @@ from torch import nn
 from hmpc import keys
 from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
-from hmpc.eval.rollout import episode_summary, make_env, run_episodes
 from hmpc.mpc.oracle import OraclePlanner
 from hmpc.mpc.policy import HapticMPCPolicy, mpc_recipe
+from hmpc.runtime.rollout import episode_summary, make_env, run_episodes
 
 # Upper edges [N] of the true total arm force bins decisions are grouped by.
 FORCE_BINS_N = (1.0, 3.0, 6.0, float("inf"))

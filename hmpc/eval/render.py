@@ -1,7 +1,7 @@
 """Pictures of one trial in 3D: the arm, the sleeve, the gripper and the force on the arm.
 
 :func:`record_trial` runs one batched rollout through the project's one rollout path
-(:func:`~hmpc.eval.rollout.run_episodes`) and keeps, for one env, what a picture needs: the
+(:func:`~hmpc.runtime.rollout.run_episodes`) and keeps, for one env, what a picture needs: the
 cloth vertices every step (a :class:`ClothRecorder` transform reads them from the simulator
 after each step), the gripper pose from the measurement, the force map and the arm.
 :func:`render_trajectory` draws it with matplotlib (Agg, headless): PNG key frames and an
@@ -14,7 +14,7 @@ gripper as a box turned by its measured yaw. A side panel plots the forces over 
 
 Example:
     >>> from hmpc.envs import DressingConfig
-    >>> from hmpc.eval.rollout import make_env
+    >>> from hmpc.runtime.rollout import make_env
     >>> from hmpc.mpc.scripted import StraightLinePolicy
     >>> policy = StraightLinePolicy.from_recipe("recipes/mpc.yaml")
     >>> env = make_env(DressingConfig(scenario="full_arm"), policy, batch_size=1)
@@ -48,7 +48,7 @@ from hmpc import keys  # noqa: E402
 from hmpc.config import UserError, check_keys  # noqa: E402
 from hmpc.envs import Anthropometry, DressingEnv  # noqa: E402
 from hmpc.envs.dressing.scene import GRIPPER_HALF_SIZE  # noqa: E402
-from hmpc.eval.rollout import episode_summary, run_episodes  # noqa: E402
+from hmpc.runtime.rollout import episode_summary, run_episodes  # noqa: E402
 
 RENDER_KEYS = {
     "mpc",
@@ -369,11 +369,11 @@ def render_trajectory(
 # --- the command ---------------------------------------------------------------------------
 def render_from_recipe(recipe: dict[str, Any]) -> list[Path]:
     """``hmpc render``: one trial of ``controller`` on ``scenario`` (``recipes/render.yaml``)."""
-    from hmpc.eval.rollout import env_config, make_env
-    from hmpc.eval.scenario_check import load_participants
     from hmpc.mpc.oracle import OraclePolicy
     from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
     from hmpc.mpc.scripted import StraightLinePolicy
+    from hmpc.runtime.participants import load_participants
+    from hmpc.runtime.rollout import env_config, make_env
 
     check_keys(recipe, RENDER_KEYS, "render config")
     controller = recipe["controller"]

@@ -30,27 +30,16 @@ from typing import Any
 import torch
 
 from hmpc import keys
-from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
-from hmpc.eval.rollout import run_row_groups
 from hmpc.mpc.oracle import OraclePolicy
+from hmpc.runtime.participants import load_participants
+from hmpc.runtime.rollout import run_row_groups
 
 SPEED = 0.1  # m/s, the paper's straight line
 CATCH_MARGIN = 0.05  # m past the fist's X by which the catch must have stopped the gripper
 ELBOW_WINDOW = 0.15  # m around the elbow's X where the full-arm stop must fire
-
-
-def load_participants(path: str | Path, which: str) -> list[Anthropometry]:
-    """One list (``evaluation`` or ``validation``) of a participants recipe as arms."""
-    recipe = load_recipe(path)
-    if which not in recipe:
-        raise UserError(f"{path}: no participant list {which!r}; it has {sorted(recipe)}")
-    try:
-        return [Anthropometry(**p) for p in recipe[which]]
-    except (TypeError, ValueError) as err:
-        raise UserError(f"{path}: {which}: {err}") from None
 
 
 def straight_pulls(
@@ -199,4 +188,4 @@ def check_scenarios(
     return report
 
 
-__all__ = ["check_scenarios", "load_participants", "oracle_trials", "straight_pulls"]
+__all__ = ["check_scenarios", "oracle_trials", "straight_pulls"]

@@ -4,7 +4,7 @@ Held-out RMSE ranks models by how well they predict; the controller needs them t
 candidate (estimator, predictor) pair drives the learned MPC (``recipes/mpc.yaml``, horizon
 ``horizon_steps``) on every participant of the ``validation`` list of
 ``recipes/participants.yaml``, in both scenarios, all pairs in one batched env per scenario
-(:class:`~hmpc.eval.rollout.RowGroups`). Pairs are ranked by their success rate over all those
+(:class:`~hmpc.runtime.rollout.RowGroups`). Pairs are ranked by their success rate over all those
 trials, then by the mean peak gripper force (lower first). The ``evaluation`` list is refused:
 it is read once, for the model chosen. Writes ``selection.json`` and ``selection.md`` to
 ``out_dir``.
@@ -24,9 +24,9 @@ import torch
 from hmpc import keys
 from hmpc.config import UserError, check_keys
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.eval.rollout import env_config, run_row_groups
-from hmpc.eval.scenario_check import load_participants
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
+from hmpc.runtime.participants import load_participants
+from hmpc.runtime.rollout import env_config, run_row_groups
 
 SELECT_KEYS = {
     "mpc",

@@ -2,7 +2,7 @@
 
 Every cell of the paper's protocol is a batch of envs: for each scenario, each row of the table
 (learned MPC at a horizon, the oracle, CEM, MPPI, the straight line) drives ``trials`` envs per
-participant, all rows side by side in one batched env (:class:`~hmpc.eval.rollout.RowGroups`).
+participant, all rows side by side in one batched env (:class:`~hmpc.runtime.rollout.RowGroups`).
 ``batch_size`` caps the envs simulated together: the (row, trial) grid is then cut into chunks,
 each run (``workers`` processes at a time), saved to ``out_dir/chunks/`` and skipped by a
 rerun (the unit of resumption). Trials
@@ -39,11 +39,11 @@ from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import dressing
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.eval.rollout import env_config, run_row_groups
-from hmpc.eval.scenario_check import load_participants
 from hmpc.mpc.oracle import OraclePolicy
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 from hmpc.mpc.scripted import StraightLinePolicy
+from hmpc.runtime.participants import load_participants
+from hmpc.runtime.rollout import env_config, run_row_groups
 
 TABLE1_KEYS = {
     "mpc",

@@ -142,7 +142,7 @@ class OraclePolicy(DecisionPolicy):
     hold the action; the safety monitor has the last word, as for the learned policy.
 
     Example:
-        >>> from hmpc.eval.rollout import make_env
+        >>> from hmpc.runtime.rollout import make_env
         >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=1)
         >>> oracle = OraclePolicy.from_recipe("recipes/mpc.yaml", env.base_env, horizon_steps=1)
         >>> env = env.append_transform(oracle.make_tensordict_primer())

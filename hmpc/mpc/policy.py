@@ -263,7 +263,7 @@ class HapticMPCPolicy(DecisionPolicy):
 
     Example:
         >>> from hmpc.envs import DressingConfig
-        >>> from hmpc.eval.rollout import make_env
+        >>> from hmpc.runtime.rollout import make_env
         >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
         >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
         >>> policy = HapticMPCPolicy.from_recipe("recipes/mpc.yaml", model=model)

@@ -42,7 +42,7 @@ from hmpc import keys
 from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.garment import GarmentConfig
-from hmpc.eval.rollout import env_config
+from hmpc.runtime.rollout import env_config
 from hmpc.sysid.params import ParameterSpace
 from hmpc.sysid.replay import (
     CHANNELS,

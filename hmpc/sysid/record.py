@@ -29,8 +29,8 @@ from hmpc import keys
 from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.scenarios import get_scenario
-from hmpc.eval.rollout import env_config
 from hmpc.mpc.candidates import CandidateSet
+from hmpc.runtime.rollout import env_config
 from hmpc.sysid.replay import run_open_loop
 
 RECORD_KEYS = {"out_dir", "seed", "device", "ft_noise", "env", "candidates", "sets"}
