@@ -105,7 +105,7 @@ def test_native_backend_matches_the_torch_reference(grasp_sweeps):
     states = []
     for backend in ("native", "torch"):
         c = dataclasses.replace(cfg, backend=backend)
-        solver, x = hanging([GarmentConfig(), GarmentConfig(friction=0.65)], c)
+        solver, x = hanging([GarmentConfig(), GarmentConfig(friction=0.5)], c)
         v = torch.zeros_like(x)
         mesh = solver.mesh
         grasp, origin = x[mesh.grasp].clone(), torch.zeros(2, 3)
@@ -121,6 +121,32 @@ def test_native_backend_matches_the_torch_reference(grasp_sweeps):
     for a, b in zip(out_n, out_t, strict=True):
         assert torch.allclose(a.gripper_force, b.gripper_force, atol=2e-3, rtol=1e-3)
         assert torch.allclose(a.gripper_torque, b.gripper_torque, atol=1e-3, rtol=1e-3)
+
+
+def test_native_pads_match_the_torch_reference():
+    """The grasp's pads (two stiffnesses in one batch) in both backends, while the gripper
+    jerks the garment to 3 m/s: the same steps to float32 rounding (~1e-5 m a step). (In contact with the rod the
+    rounding is amplified, as above, and more so with the pads' stiffer hold.)"""
+    cfg = SolverConfig(substeps=8)
+    states = []
+    for backend in ("native", "torch"):
+        c = dataclasses.replace(cfg, backend=backend)
+        garments = [GarmentConfig(grasp_pad_stiffness=k) for k in (300.0, 20.0)]
+        solver, x = hanging(garments, c)
+        v = torch.zeros_like(x)
+        grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(2, 3)
+        fast = STEP.expand(2, 3) * 30
+        outs = []
+        for _ in range(6):
+            outs.append(solver.step(x, v, grasp, grasp + fast, origin, origin + fast, far(2), DT))
+            grasp, origin = grasp + fast, origin + fast
+        states.append((x, outs))
+    (x_n, out_n), (x_t, out_t) = states
+    assert torch.allclose(x_n, x_t, atol=1e-4)
+    for a, b in zip(out_n, out_t, strict=True):
+        assert torch.allclose(a.gripper_force, b.gripper_force, atol=1e-3, rtol=1e-3)
+        assert torch.allclose(a.gripper_torque, b.gripper_torque, atol=1e-3, rtol=1e-3)
+    assert float(out_n[-1].gripper_force.norm(dim=-1).min()) > 0.5  # the jerk loads the pads
 
 
 def test_every_env_wears_its_own_material():

@@ -186,6 +186,7 @@ def _torch_substep(
     capsules: torch.Tensor,
     contact: torch.Tensor,
     react: torch.Tensor,
+    pad_inv_denom: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """`cloth_kernels.c`'s xpbd_substep in torch operations; the same arguments and updates."""
     cfg = solver.cfg
@@ -208,6 +209,13 @@ def _torch_substep(
             torch.stack(_cross(ra, ga.unbind(1)), 1) + torch.stack(_cross(rq, gq.unbind(1)), 1)
         ).sum(0)
         x = x.index_add(0, a, -wa * sd).index_add(0, q, wq * sd)
+    # The pads: zero-length springs from their targets (cloth_kernels.c's project_pads).
+    pads = solver._pads
+    g = pad_inv_denom * (x[pads] - target[pads])  # (S, 3, B); pad_inv_denom (S, 1, B)
+    react[:3] += g.sum(0)
+    r = (target[pads] - origin).unbind(1)
+    react[3:] += torch.stack(_cross(r, g.unbind(1)), 1).sum(0)
+    x = x.index_add(0, pads, -w[pads] * g)
     # Collision with Coulomb friction against the static arm.
     xs = x.unbind(1)
     sdf, normal = _capsule_sdf(xs, capsules[0:3], capsules[3:6], capsules[6])
@@ -268,9 +276,12 @@ class ClothSolver:
         position_of[mesh.grid.flatten()] = torch.arange(V)
         self._position_of = position_of.to(self.device)
         pinned = torch.zeros(V, dtype=torch.bool)
-        pinned[position_of[mesh.grasp]] = True
+        pinned[position_of[mesh.grasp[: mesh.n_pinned]]] = True
         self._pinned = pinned.to(self.device)
+        # Grid positions of the held vertices (pinned, then pads), whose targets step() takes.
         self._grasp_positions = position_of[mesh.grasp].to(self.device)
+        self._pads = position_of[mesh.grasp[mesh.n_pinned :]].to(self.device)
+        self._pads_native = self._pads.to(torch.int32).cpu().contiguous()
         self._free = (~pinned).float().to(self.device)  # (V,)
         self._free_mask = (~self._pinned)[:, None, None]  # (V, 1, 1) bool
         starts = torch.cumsum(torch.tensor([0] + [(R - dr) * n for _, dr, _ in SPRING_GRID]), 0)
@@ -327,18 +338,28 @@ class ClothSolver:
         self.friction = torch.tensor([g.friction for g in garments], device=dev)
         self.damping = torch.tensor([g.damping for g in garments], device=dev)
         self.grasp_weight = mass[self._pinned].sum(0)  # (B,)
+        self._pad_stiffness = torch.tensor(
+            [g.grasp_pad_stiffness for g in garments], dtype=torch.float32, device=dev
+        )  # (B,) N/m
         self._inv_denom: tuple[float, torch.Tensor] | None = None
         self.total_mass = mass.sum(0)
 
-    def _inverse_denominator(self, h: float) -> torch.Tensor:
-        """(E, B) 1 / (w_a + w_q + compliance / h^2) of every constraint (0 if both pinned);
-        cached per substep length (the materials reset the cache)."""
+    def _inverse_denominator(self, h: float) -> tuple[torch.Tensor, torch.Tensor]:
+        """(E, B) 1 / (w_a + w_q + compliance / h^2) of every constraint (0 if both pinned),
+        and (S, B) the pads' k h^2; cached per substep length (the materials reset the cache).
+
+        A pad moves its vertex by w k h^2 of its offset each substep, so that at rest it pulls
+        with exactly k * offset (a spring's 1 / (w + compliance / h^2) would add w h^2 to its
+        static compliance: 7 % softer at 300 N/m); up to k = m / h^2 (~4,500 N/m at 80 substeps),
+        where the pad becomes a pin."""
         if self._inv_denom is None or self._inv_denom[0] != h:
             a, q, e = (self._table[:, i].long() for i in range(3))
+            w = self._w.reshape(self._w.shape[0], -1)  # (V, B) on either backend
             out = torch.zeros_like(self._compliance)
-            out[e] = 1.0 / (self._w[a] + self._w[q] + self._compliance[e] / (h * h))
-            self._inv_denom = (h, out.contiguous())
-        return self._inv_denom[1]
+            out[e] = 1.0 / (w[a] + w[q] + self._compliance[e] / (h * h))
+            pads = torch.minimum(self._pad_stiffness * h * h, 1.0 / w[self._pads])
+            self._inv_denom = (h, out.contiguous(), pads.contiguous())
+        return self._inv_denom[1], self._inv_denom[2]
 
     @property
     def batch_size(self) -> int:
@@ -385,22 +406,34 @@ class ClothSolver:
             decay = torch.exp(-self.damping * h).contiguous()
             origin0, origin1 = gripper_from.T.contiguous(), gripper_to.T.contiguous()
             scratch, origin = torch.empty_like(xs), torch.empty_like(origin0)
-            inv_denom = self._inverse_denominator(h)
+            inv_denom, pad_inv_denom = self._inverse_denominator(h)
             lib.xpbd_step(
                 V, B, len(self._table), ptr(self._table), ptr(inv_denom),
-                ptr(self._rest), ptr(self._w), ptr(self._free), ptr(grasp0), ptr(grasp1),
+                ptr(self._rest), ptr(self._w), ptr(self._free), len(self._pads),
+                ptr(self._pads_native), ptr(pad_inv_denom), ptr(grasp0), ptr(grasp1),
                 ptr(origin0), ptr(origin1), n, h, cfg.gravity * h, ptr(decay),
                 ptr(self.friction), cfg.contact_thickness, capsules.shape[1], ptr(capsules),
                 ptr(xs), ptr(vs), ptr(scratch), ptr(origin), ptr(contact), ptr(react),
             )  # fmt: skip
         else:
+            pad_inv_denom = self._inverse_denominator(h)[1][:, None]  # (S, 1, B)
             for k in range(1, n + 1):
                 s = k / n
                 target = grasp0 + s * (grasp1 - grasp0)
                 origin = (gripper_from + s * (gripper_to - gripper_from)).T
                 alpha = (self._compliance / (h * h))[:, None]
                 xs, vs = _torch_substep(
-                    self, xs, vs, target, origin, h, alpha, capsules, contact, react
+                    self,
+                    xs,
+                    vs,
+                    target,
+                    origin,
+                    h,
+                    alpha,
+                    capsules,
+                    contact,
+                    react,
+                    pad_inv_denom,
                 )
         contact, diverged = _finish(
             xs, vs, contact, capsules, self.mass / (n * h * h), self._limits

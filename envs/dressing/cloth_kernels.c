@@ -62,6 +62,39 @@ static void project_pinned(int B, float *a0, float *q0, const float *wa, const f
     }
 }
 
+/* The grasp's pads: each of the S free vertices at grid positions pads[i] is held at its
+ * target (grasp0 -> grasp1 at fraction s) by a zero-length spring of compliance alpha, whose
+ * 1 / (w + alpha / h^2) is pad_inv_denom (S, B; 0 for a pad of no stiffness). The spring's
+ * pull on the gripper, lambda * grad C, and its moment about origin go into react (6, B). */
+static void project_pads(int B, int S, const int *pads, const float *pad_inv_denom,
+                         const float *w, const float *grasp0, const float *grasp1, float s,
+                         const float *origin, float *x, float *react) {
+    for (int i = 0; i < S; ++i) {
+        const long o = (long)pads[i] * 3 * B;
+        float *x0 = x + o;
+        const float *t0 = grasp0 + o, *t1 = grasp1 + o, *wp = w + (long)pads[i] * B;
+        const float *k = pad_inv_denom + (long)i * B;
+#pragma GCC ivdep
+        for (int b = 0; b < B; ++b) {
+            const float p0 = t0[b] + s * (t1[b] - t0[b]);
+            const float p1 = t0[B + b] + s * (t1[B + b] - t0[B + b]);
+            const float p2 = t0[2 * B + b] + s * (t1[2 * B + b] - t0[2 * B + b]);
+            const float g0 = k[b] * (x0[b] - p0), g1 = k[b] * (x0[B + b] - p1),
+                        g2 = k[b] * (x0[2 * B + b] - p2);
+            x0[b] -= wp[b] * g0;
+            x0[B + b] -= wp[b] * g1;
+            x0[2 * B + b] -= wp[b] * g2;
+            const float r0 = p0 - origin[b], r1 = p1 - origin[B + b], r2 = p2 - origin[2 * B + b];
+            react[b] += g0;
+            react[B + b] += g1;
+            react[2 * B + b] += g2;
+            react[3 * B + b] += r1 * g2 - r2 * g1;
+            react[4 * B + b] += r2 * g0 - r0 * g2;
+            react[5 * B + b] += r0 * g1 - r1 * g0;
+        }
+    }
+}
+
 /* For nb envs from b0 of vertex row x0 (x1, x2 the next components): the signed distance to
  * the nearest of C capsules (7, C, B) in best, and the vector from its axis in dbest. */
 static inline void nearest_capsule(int B, int C, int b0, int nb, const float *capsules,
@@ -96,12 +129,14 @@ static inline void nearest_capsule(int B, int C, int b0, int nb, const float *ca
 
 /* One substep ending at fraction s of the step. x, v (V, 3, B) in/out; x_prev scratch;
  * grasp0, grasp1 (V, 3, B): the pinned vertices' positions at the step's start and end (0
- * elsewhere), origin0, origin1 (3, B) the gripper's; free (V): 1 free, 0 pinned; w (V, B)
+ * elsewhere, and the pads' targets), origin0, origin1 (3, B) the gripper's; free (V): 1 free,
+ * 0 pinned; pads (S), pad_inv_denom (S, B): the grasp's pads (project_pads); w (V, B)
  * inverse masses (0 on pinned); inv_denom, rest (E, B); decay, friction (B); capsules (7, C, B)
  * ends a, b, radius; contact (V, 3, B) += -(collision's dx); react (6, B) += lambda * grad C
  * on the pinned vertices and its moment about the gripper's origin. */
 static void substep(int V, int B, int m, const int *table,
                     const float *inv_denom, const float *rest, const float *w, const float *free,
+                    int S, const int *pads, const float *pad_inv_denom,
                     const float *grasp0, const float *grasp1, const float *origin0,
                     const float *origin1, float s, float h, float gravity_h,
                     const float *decay, const float *friction, float thickness, int C,
@@ -142,6 +177,7 @@ static void substep(int V, int B, int m, const int *table,
             project_pinned(B, a0, q0, wa, wq, inv_denom + e * B, rest + e * B,
                            pin == 1 ? a0 : q0, pin == 1 ? -1.0f : 1.0f, origin, react);
     }
+    project_pads(B, S, pads, pad_inv_denom, w, grasp0, grasp1, s, origin, x, react);
 
     /* Collision with Coulomb friction against the static arm: push out along the nearest
      * capsule's normal, cancel tangential slip since the substep's start up to mu * push. */
@@ -208,6 +244,7 @@ static void broad_phase(int V, int B, int C, const float *capsules, const float 
 /* A whole step: `substeps` substeps of length h (scratch: (V, 3, B) and (3, B) floats). */
 void xpbd_step(int V, int B, int m, const int *table,
                const float *inv_denom, const float *rest, const float *w, const float *free,
+               int S, const int *pads, const float *pad_inv_denom,
                const float *grasp0, const float *grasp1, const float *origin0,
                const float *origin1, int substeps, float h, float gravity_h, const float *decay,
                const float *friction, float thickness, int C, const float *capsules, float *x,
@@ -221,7 +258,7 @@ void xpbd_step(int V, int B, int m, const int *table,
     unsigned char near[V];
     broad_phase(V, B, C, capsules, x, thickness + reach, near);
     for (int k = 1; k <= substeps; ++k)
-        substep(V, B, m, table, inv_denom, rest, w, free, grasp0, grasp1, origin0,
-                origin1, (float)k / (float)substeps, h, gravity_h, decay, friction, thickness,
-                C, capsules, near, x, v, x_prev, origin, contact, react);
+        substep(V, B, m, table, inv_denom, rest, w, free, S, pads, pad_inv_denom, grasp0,
+                grasp1, origin0, origin1, (float)k / (float)substeps, h, gravity_h, decay,
+                friction, thickness, C, capsules, near, x, v, x_prev, origin, contact, react);
 }

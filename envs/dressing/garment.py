@@ -16,6 +16,12 @@ Geometry (metres, in the gripper's frame with the armhole's top at the origin):
 - The gripper pinches the top of the armhole: ``2 * grasp_half_width + 1`` seam vertices and the
   fabric just behind (sleeve) and above (gown) them. The default is one seam vertex, a
   fingertip's pinch: the opening hangs from it and faces the fist.
+- The **pads** around the pinch (``grasp_pad_stiffness``): a PR2's fingertips clamp a fold of
+  fabric between two pads ~2 cm across, and its arm is compliant, so the opening neither pivots
+  freely about the pinch nor is held rigidly. Every vertex one grid step (2.9 cm, rows or
+  columns) from a pinched one is held at its rest place in the gripper by a zero-length spring
+  of that stiffness: a finite compliance in position and in orientation, whose pull the gripper
+  feels. They are the last entries of ``SleeveMesh.grasp`` (after the ``n_pinned`` pinned ones).
 
 Material (SI units; woven cotton/poly gown fabric, 120 g/m^2):
 
@@ -69,6 +75,7 @@ MATERIAL_FIELDS = (
     "friction",
     "damping",
     "opening_radius",
+    "grasp_pad_stiffness",
 )
 
 
@@ -97,6 +104,10 @@ class GarmentConfig:
     # the grasp's springs converged (SolverConfig.grasp_sweeps) a wider arc holds the opening so
     # stiffly that the hooked seam rides up over the fist (docs/results.md, thirteenth session).
     grasp_half_width: int = 0
+    # N/m: the fingertip pads around the pinch (module doc) hold each fabric vertex next to a
+    # pinched one at its place in the gripper by a spring this stiff; 0: a bare pinch that the
+    # opening pivots about.
+    grasp_pad_stiffness: float = 0.0
 
     def __post_init__(self) -> None:
         if self.n_around % 4 != 0 or self.n_around < 8:
@@ -119,7 +130,13 @@ class GarmentConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"GarmentConfig.{name} must be positive, got {value}")
-        for name in ("shear_stiffness", "bend_stiffness", "hem_bend_stiffness", "damping"):
+        for name in (
+            "shear_stiffness",
+            "bend_stiffness",
+            "hem_bend_stiffness",
+            "damping",
+            "grasp_pad_stiffness",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"GarmentConfig.{name} must be >= 0, got {value}")
@@ -149,7 +166,8 @@ class SleeveMesh:
     stretch_edges: torch.Tensor  # (S, 2) long: the stretch springs, for strain checks
     stretch_rest: torch.Tensor  # (S,)
     rim: torch.Tensor  # (n_around,) long, the armhole seam in order around the opening
-    grasp: torch.Tensor  # (G,) long, the pinched patch
+    grasp: torch.Tensor  # (G,) long: the pinched patch's n_pinned vertices, then the pads'
+    n_pinned: int
     grid: torch.Tensor  # (R, n_around) long: the vertex at row r (strip edge to cuff), column j
     n_around: int
     n_rings: int
@@ -249,6 +267,14 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
     # The seam's top arc, the sleeve just behind it and the gown strip above it, to its edge.
     grasp = [vid(seam_row, arc), vid(seam_row + 1, inner)]
     grasp += [vid(row, inner) for row in range(seam_row)]
+    # The pads: every vertex within one row and column (columns wrap) of a pinched one.
+    pinned = torch.isin(grid, torch.cat(grasp))
+    near = pinned.clone()
+    for dr in (-1, 0, 1):
+        dst, src = slice(max(dr, 0), R + min(dr, 0)), slice(max(-dr, 0), R + min(-dr, 0))
+        for dj in (-1, 0, 1):
+            near[dst] |= pinned[src].roll(dj, 1)
+    pads = grid[near & ~pinned]
     return SleeveMesh(
         rest_positions=pos,
         mass=mass,
@@ -260,7 +286,8 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
         stretch_edges=springs[stretch],
         stretch_rest=rest[stretch],
         rim=grid[seam_row],
-        grasp=torch.cat(grasp),
+        grasp=torch.cat([*grasp, pads]),
+        n_pinned=len(torch.cat(grasp)),
         grid=grid,
         n_around=na,
         n_rings=nr,

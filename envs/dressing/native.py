@@ -77,7 +77,8 @@ def kernels() -> ctypes.CDLL:
     global _LIB
     if _LIB is None:
         lib = ctypes.CDLL(str(_build()))
-        lib.xpbd_step.argtypes = [_I, _I, _I, *[_P] * 9, _I, _F, _F, _P, _P, _F, _I]
+        lib.xpbd_step.argtypes = [_I, _I, _I, *[_P] * 5, _I, *[_P] * 6, _I, _F, _F, _P, _P]
+        lib.xpbd_step.argtypes += [_F, _I]
         lib.xpbd_step.argtypes += [_P] * 7
         lib.xpbd_step.restype = None
         _LIB = lib

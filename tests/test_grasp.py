@@ -1,0 +1,98 @@
+"""The gown's grasp: the pads' spring law, force and moment balance, what the pads are for.
+
+A hanging garment at rest is the loaded state these are checked in: the pinched vertices, the
+pads and the springs next to them carry the whole garment, and what the gripper reports must be
+what Hooke's law and the garment's weight say it carries.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from hmpc.envs.dressing.cloth import ClothSolver, Colliders, SolverConfig
+from hmpc.envs.dressing.env import settled_sleeve
+from hmpc.envs.dressing.garment import GarmentConfig, build_sleeve
+
+DT = 0.01
+HELD = GarmentConfig(grasp_pad_stiffness=300.0)
+
+
+def far() -> Colliders:
+    end = torch.full((1, 1, 3), 9.0)
+    return Colliders(end, end.clone(), torch.ones(1, 1))
+
+
+def hang(garment: GarmentConfig, steps: int = 300, grasp_sweeps: int = 2):
+    """The settled garment held still for ``steps`` more steps: solver, positions, last step.
+    Strong air drag (which changes no static force) stills it sooner."""
+    cfg = SolverConfig(grasp_sweeps=grasp_sweeps)
+    garment = dataclasses.replace(garment, damping=10.0)
+    solver = ClothSolver([garment], cfg)
+    x = settled_sleeve(garment, cfg, 300, "cpu")[0][:, None].contiguous().clone()
+    v = torch.zeros_like(x)
+    target = solver.mesh.rest_positions[solver.mesh.grasp].float()[:, None].contiguous()
+    origin = torch.zeros(1, 3)
+    for _ in range(steps):
+        out = solver.step(x, v, target, target, origin, origin, far(), DT)
+    return solver, x[:, 0].double(), out
+
+
+def test_the_pads_are_the_first_ring_around_the_pinch():
+    mesh = build_sleeve(GarmentConfig())
+    pinned, pads = mesh.grasp[: mesh.n_pinned], mesh.grasp[mesh.n_pinned :]
+    assert len(set(pinned.tolist()) & set(pads.tolist())) == 0
+    # The pinched column (3 strip rows, the seam's top vertex, the sleeve's next ring) and every
+    # grid neighbour of it: columns -1 and +1 of those rows and of the next sleeve ring, and that
+    # ring's column 0.
+    assert len(pinned) == 5 and len(pads) == 2 * 6 + 1
+    gap = torch.cdist(mesh.rest_positions[pads], mesh.rest_positions[pinned]).amin(1)
+    assert gap.max() < 0.06  # one grid step: 2.1 cm along the sleeve to 5.5 cm on the strip
+
+
+def test_the_gripper_carries_the_weight_with_the_pads_sharing_it():
+    """Static balance with stiff pads: the gripper reports the whole gown's weight, of which
+    the pads' springs (k * offset from their place in the gripper) carry a good share: a pad
+    pull that the reaction bookkeeping missed would show as a missing weight."""
+    garment = dataclasses.replace(HELD, grasp_pad_stiffness=1000.0)
+    solver, x, out = hang(garment)
+    mesh = solver.mesh
+    assert x.isfinite().all()
+    weight = float(solver.total_mass[0]) * 9.81
+    assert float(out.gripper_force[0, 2]) == pytest.approx(-weight, rel=0.03)
+    pads = mesh.grasp[mesh.n_pinned :]
+    pad_pull = garment.grasp_pad_stiffness * (x[pads] - mesh.rest_positions[pads]).sum(0)
+    assert -float(pad_pull[2]) > 0.3 * weight, "the pads carry little load: nothing tested"
+
+
+def test_the_gripper_torque_balances_the_weights_moment():
+    """At rest the garment's pull on the gripper has the moment of its weight about the grasp's
+    origin: sum over vertices of r x m g (the pads' moments included)."""
+    solver, x, out = hang(HELD)
+    mass = solver.mesh.mass.double()
+    g = torch.tensor([0.0, 0.0, -9.81], dtype=torch.float64)
+    moment = torch.linalg.cross(x, mass[:, None] * g.expand_as(x)).sum(0)
+    assert torch.allclose(out.gripper_torque[0].double(), moment, atol=0.03 * moment.norm())
+
+
+def test_pads_hold_the_opening_upright_where_a_bare_pinch_lets_it_tilt():
+    """The pads' purpose: hung from one bare pinched vertex the armhole tilts about it (its
+    bottom swings ~12 cm along X from its top); held by the pads it hangs nearer its sewn plane
+    (x = const) and so reaches lower."""
+    tilt, drop = {}, {}
+    for name, garment in {"bare": GarmentConfig(), "pads": HELD}.items():
+        x = settled_sleeve(garment, SolverConfig(), 300, "cpu")[0]
+        rim = x[build_sleeve(garment).rim]
+        tilt[name] = float(rim[:, 0].max() - rim[:, 0].min())
+        drop[name] = float(-rim[:, 2].min())
+    assert tilt["bare"] > 0.11 and tilt["pads"] < 0.8 * tilt["bare"]
+    assert drop["pads"] > drop["bare"] + 0.01
+
+
+def test_a_bad_pad_stiffness_is_named():
+    with pytest.raises(ValueError, match="grasp_pad_stiffness"):
+        GarmentConfig(grasp_pad_stiffness=-1.0)
+    with pytest.raises(ValueError, match="grasp_pad_stiffness"):
+        GarmentConfig(grasp_pad_stiffness=float("nan"))
