@@ -157,14 +157,40 @@ def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--oracle", action="store_true", help="also run the oracle at --horizons")
     parser.add_argument("--horizons", type=int, nargs="+", default=[1, 20], help="env steps")
     parser.add_argument("--oracle-steps", type=int, default=1500, help="oracle trial length")
+    parser.add_argument(
+        "--jitter-repeats", type=int, default=0, help="N more pulls each with the fist jittered"
+    )
+    parser.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a simulator override (DressingConfig keys: garment.friction=0.5, solver.substeps=..)",
+    )
+
+
+def _nested(overrides: dict[str, object]) -> dict[str, object]:
+    """``{"garment.friction": 0.5}`` -> ``{"garment": {"friction": 0.5}}``."""
+    out: dict[str, object] = {}
+    for dotted, value in overrides.items():
+        *parents, leaf = dotted.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UserError(f"--set {dotted}: {part!r} is both a value and a section")
+        node[leaf] = value
+    return out
 
 
 def _check_scenarios(args: argparse.Namespace) -> None:
     from hmpc.eval.scenario_check import check_scenarios
 
     bad_count = args.count is not None and args.count < 1
-    if not set(args.scenarios) <= {"catch", "full_arm"} or bad_count:
-        raise UserError("check-scenarios: --scenarios of catch, full_arm; --count >= 1")
+    if not set(args.scenarios) <= {"catch", "full_arm"} or bad_count or args.jitter_repeats < 0:
+        raise UserError(
+            "check-scenarios: --scenarios of catch, full_arm; --count >= 1; --jitter-repeats >= 0"
+        )
     report = check_scenarios(
         args.participants,
         args.list,
@@ -172,10 +198,22 @@ def _check_scenarios(args: argparse.Namespace) -> None:
         tuple(args.scenarios),
         args.count,
         args.oracle_steps,
+        _nested(parse_overrides(args.set)),
+        args.jitter_repeats,
     )
     _write_json(args.out, report)
     for scenario in args.scenarios:
-        print(f"{scenario}: {report[scenario]['as_in_the_paper']:.0%} of {args.list}")
+        row = report[scenario]
+        print(
+            f"{scenario}: {row['as_in_the_paper']:.0%} of {args.list} as in the paper, "
+            f"{row['hooked_on_the_fist']:.0%} hooked on the fist"
+        )
+        if "jittered" in row:
+            jittered = row["jittered"]
+            print(
+                f"  with the fist jitter: {jittered['as_in_the_paper']:.0%} as in the paper, "
+                f"{jittered['hooked_on_the_fist']:.0%} hooked on the fist"
+            )
         for horizon, row in report[scenario].get("oracle", {}).items():
             print(f"  oracle {horizon}: {row['success']:.0%} success")
     print(f"rows: {args.out}")

@@ -61,3 +61,31 @@ def test_an_unknown_scenario_or_count_is_a_user_error(tmp_path):
     out = ["--out", str(tmp_path / "x")]
     assert main(["check-scenarios", LISTS, "--scenarios", "hover", *out]) == 2
     assert main(["check-scenarios", LISTS, "--count", "0", *out]) == 2
+
+
+def test_a_simulator_override_reaches_the_pulls_and_a_bad_one_is_named(tmp_path):
+    """``--set`` checks a candidate garment: the pulls run on it (a pinch with stiff pads hangs
+    its opening lower, so the catch start moves up with it), and an unknown key is one line."""
+    arms = load_participants(LISTS, "validation")[:1]
+    bare = straight_pulls("catch", arms, max_steps=2)
+    held = straight_pulls("catch", arms, max_steps=2, env={"garment": {"grasp_pad_stiffness": 300}})
+    assert held[0]["gripper_z_at_start"] > bare[0]["gripper_z_at_start"] + 0.01
+    from hmpc.eval.scenario_check import scenario_config
+
+    config = scenario_config("catch", {"garment": {"grasp_pad_stiffness": 300.0}})
+    assert config.garment.grasp_pad_stiffness == 300.0 and config.scenario == "catch"
+    out = ["--out", str(tmp_path / "x"), "--count", "1"]
+    assert main(["check-scenarios", LISTS, "--set", "garment.fricton=0.5", *out]) == 2
+    assert main(["check-scenarios", LISTS, "--jitter-repeats", "-1", *out]) == 2
+
+
+def test_jittered_pulls_move_each_fist_and_keep_its_start():
+    arms = load_participants(LISTS, "validation")[:2]
+    still = straight_pulls("catch", arms * 2, max_steps=2)
+    moved = straight_pulls("catch", arms * 2, max_steps=2, jitter=0.01, seed=1)
+    # The robot's start stays set for the listed arm; the fist moves, so past_fist_x changes.
+    assert [r["gripper_x_at_stop"] for r in moved] == pytest.approx(
+        [r["gripper_x_at_stop"] for r in still]
+    )
+    shifts = [m["past_fist_x"] - s["past_fist_x"] for m, s in zip(moved, still, strict=True)]
+    assert all(0 < abs(d) <= 0.01 for d in shifts)

@@ -18,18 +18,25 @@ the straight line cannot avoid should be avoidable with 0.2 s of foresight (pape
 hardly with 0.01 s (6.25 %).
 
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation] [--out FILE]
-                         [--scenarios catch full_arm] [--count N]
+                         [--scenarios catch full_arm] [--count N] [--jitter-repeats N]
                          [--oracle] [--horizons 1 20] [--oracle-steps 1500]
+                         [--set garment.grasp_pad_stiffness=100 ...]
+
+``--set`` overrides the simulator (`hmpc.envs.DressingConfig` keys, as a recipe's ``env:``
+section), so that one command checks a candidate garment or grasp; ``--jitter-repeats N`` adds
+N straight pulls per participant with Table I's fist jitter (+-1 cm per axis).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from hmpc import keys
+from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
@@ -40,20 +47,39 @@ from hmpc.runtime.rollout import run_row_groups
 SPEED = 0.1  # m/s, the paper's straight line
 CATCH_MARGIN = 0.05  # m past the fist's X by which the catch must have stopped the gripper
 ELBOW_WINDOW = 0.15  # m around the elbow's X where the full-arm stop must fire
+JITTER = 0.01  # m, Table I's fist jitter per axis
+
+
+def scenario_config(
+    scenario: str, env: Mapping[str, Any] | None = None, **fields
+) -> DressingConfig:
+    """``DressingConfig`` of ``scenario`` with a recipe's ``env:`` overrides and ``fields``; an
+    unknown key is a :class:`UserError` naming it."""
+    try:
+        return DressingConfig.from_dict({**(env or {}), "scenario": scenario, **fields})
+    except (TypeError, ValueError) as err:
+        raise UserError(f"check-scenarios: {err}") from None
 
 
 def straight_pulls(
-    scenario: str, participants: list[Anthropometry], max_steps: int = 900
+    scenario: str,
+    participants: list[Anthropometry],
+    max_steps: int = 900,
+    env: Mapping[str, Any] | None = None,
+    jitter: float = 0.0,
+    seed: int = 0,
 ) -> list[dict[str, Any]]:
-    """Pulls along +X from ``scenario``'s start for every participant; one row each."""
-    cfg = DressingConfig(scenario=scenario, velocity_noise=0.0)
-    env = DressingEnv(cfg, batch_size=len(participants))
+    """Pulls along +X from ``scenario``'s start for every participant (of the simulator ``env``
+    overrides, the fist moved by +-``jitter`` per axis at the reset); one row each."""
+    cfg = scenario_config(scenario, env, velocity_noise=0.0, pose_jitter=jitter)
+    env = DressingEnv(cfg, batch_size=len(participants), seed=seed)
     env.set_participants(participants)
     td = env.reset()
     B = len(participants)
     action = torch.zeros(B, keys.ACTION_DIM)
     action[:, 0] = SPEED
     start_x = td[keys.MEASUREMENT][:, 0].clone()
+    start_z = td[keys.MEASUREMENT][:, 2].clone()
     done = torch.zeros(B, dtype=torch.bool)
     travel_1n = torch.full((B,), float("nan"))
     final: dict[str, torch.Tensor] = {}
@@ -84,11 +110,12 @@ def straight_pulls(
             break
         td = nxt
     rows = []
-    for b, arm in enumerate(participants):
+    for b, arm in enumerate(env.participants):  # as the trials had them (jittered fists)
         fist_x, elbow_x = float(arm.fist_center[0]), float(arm.joints()["elbow"][0])
         x, stop = float(final["x"][b]), bool(final["stop"][b])
+        hooked = stop and final["fist"][b] > final["arm"][b]
         if scenario == "catch":
-            ok = stop and x < fist_x + CATCH_MARGIN and final["fist"][b] > final["arm"][b]
+            ok = hooked and x < fist_x + CATCH_MARGIN
         else:
             ok = stop and abs(x - elbow_x) < ELBOW_WINDOW and final["arm"][b] > final["fist"][b]
         rows.append(
@@ -97,6 +124,7 @@ def straight_pulls(
                 "stopped_at_10N": stop,
                 "sim_error": bool(final["sim_error"][b]),
                 "gripper_x_at_stop": round(x, 4),
+                "gripper_z_at_start": round(float(start_z[b]), 4),
                 "past_fist_x": round(x - fist_x, 4),
                 "from_elbow_x": round(x - elbow_x, 4),
                 "rise_1_to_10N_cm": round(100 * float(final["travel"][b] - travel_1n[b]), 2),
@@ -104,6 +132,7 @@ def straight_pulls(
                 "strain_max_up_to_stop": round(float(strain[b, 1]), 4),
                 "fist_force": round(float(final["fist"][b]), 3),
                 "arm_force": round(float(final["arm"][b]), 3),
+                "hooked_on_the_fist": bool(hooked),
                 "as_in_the_paper": bool(ok),
             }
         )
@@ -117,14 +146,16 @@ def oracle_trials(
     mpc: str | Path = "recipes/mpc.yaml",
     max_steps: int = 1500,
     progress: bool = True,
+    env: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """The oracle at each horizon (env steps) on every participant, all in one batched env;
-    per horizon the success share and each participant's outcome and peak |F|."""
+    """The oracle at each horizon (env steps) on every participant, all in one batched env
+    (of the simulator ``env`` overrides); per horizon the success share and each participant's
+    outcome and peak |F|."""
     n = len(participants)
     endings = (keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)  # what else ends a trial
     flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.ARM_IN_SLEEVE, REACHED_ELBOW_X, *endings)
     _, _, final = run_row_groups(
-        DressingConfig(scenario=scenario),
+        scenario_config(scenario, env),
         participants,
         horizons,
         lambda h, env, envs: OraclePolicy.from_recipe(mpc, env, envs, horizon_steps=h),
@@ -165,19 +196,26 @@ def check_scenarios(
     scenarios: tuple[str, ...] = ("catch", "full_arm"),
     count: int | None = None,
     oracle_steps: int = 1500,
+    env: Mapping[str, Any] | None = None,
+    jitter_repeats: int = 0,
 ) -> dict[str, Any]:
-    """The scenarios over one participant list (its first ``count``): the straight pulls' rows
-    and the share that behaves; with ``oracle_horizons``, the oracle's trials (at most
-    ``oracle_steps`` steps) at each of them too."""
+    """The scenarios over one participant list (its first ``count``), on the simulator with
+    the ``env`` overrides: the straight pulls' rows and the share that behaves (with
+    ``jitter_repeats``, that many more pulls per participant with the fist jittered); with
+    ``oracle_horizons``, the oracle's trials (at most ``oracle_steps`` steps) at each of them."""
     participants = load_participants(path, which)[:count]
-    report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED}
+    report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED, "env": env or {}}
     for scenario in scenarios:
-        rows = straight_pulls(scenario, participants)
-        share = sum(r["as_in_the_paper"] for r in rows) / len(rows)
-        report[scenario] = {"as_in_the_paper": share, "rows": rows}
+        rows = straight_pulls(scenario, participants, env=env)
+        report[scenario] = {**_shares(rows), "rows": rows}
+        if jitter_repeats:
+            jittered = straight_pulls(
+                scenario, participants * jitter_repeats, env=env, jitter=JITTER, seed=1
+            )
+            report[scenario]["jittered"] = {**_shares(jittered), "rows": jittered}
         if oracle_horizons:
             report[scenario]["oracle"] = oracle_trials(
-                scenario, participants, oracle_horizons, max_steps=oracle_steps
+                scenario, participants, oracle_horizons, max_steps=oracle_steps, env=env
             )
     report["criteria"] = {
         "catch": f"10 N stop before the gripper passes the fist's X + {CATCH_MARGIN} m, "
@@ -188,4 +226,12 @@ def check_scenarios(
     return report
 
 
-__all__ = ["check_scenarios", "oracle_trials", "straight_pulls"]
+def _shares(rows: list[dict[str, Any]]) -> dict[str, float]:
+    n = len(rows)
+    return {
+        "as_in_the_paper": sum(r["as_in_the_paper"] for r in rows) / n,
+        "hooked_on_the_fist": sum(r["hooked_on_the_fist"] for r in rows) / n,
+    }
+
+
+__all__ = ["check_scenarios", "oracle_trials", "scenario_config", "straight_pulls"]
