@@ -96,3 +96,36 @@ def test_a_bad_pad_stiffness_is_named():
         GarmentConfig(grasp_pad_stiffness=-1.0)
     with pytest.raises(ValueError, match="grasp_pad_stiffness"):
         GarmentConfig(grasp_pad_stiffness=float("nan"))
+
+
+def test_the_fingers_lie_across_the_fists_front_with_grooves_between():
+    """Curled fingers (thumb up): capsules along Y, flush with the fist's front, one above the
+    other, touching, so that the front has a groove between neighbours; the bare fist has none."""
+    from hmpc.envs.dressing.anthropometry import Anthropometry
+
+    bare = Anthropometry()
+    arm = Anthropometry(fingers=3, finger_radius=0.013)
+    caps = arm.capsules()
+    assert len(caps) == len(bare.capsules()) + 3
+    fingers = [c for c in caps if c[0].startswith("finger")]
+    assert all(part == "fist" for _, part, *_ in fingers)
+    front = arm.fist_center[0] - arm.fist_radius
+    for _, _, a, b, r in fingers:
+        assert float(a[0] - r) == pytest.approx(front) and float(b[0] - r) == pytest.approx(front)
+        assert float(a[1]) < 0 < float(b[1]) and float(a[2]) == pytest.approx(float(b[2]))
+    heights = sorted(float(a[2]) for _, _, a, _, _ in fingers)
+    gaps = [round(hi - lo, 6) for lo, hi in zip(heights, heights[1:], strict=False)]
+    assert gaps == [0.026, 0.026]
+    with pytest.raises(ValueError, match="fingers"):
+        Anthropometry(fingers=5)
+    with pytest.raises(ValueError, match="taller than the fist"):
+        Anthropometry(fingers=4, finger_radius=0.02)
+
+
+def test_an_arm_of_another_finger_count_is_refused_by_name():
+    from hmpc.envs import DressingConfig, DressingEnv
+    from hmpc.envs.dressing.anthropometry import Anthropometry
+
+    env = DressingEnv(DressingConfig(participant=Anthropometry(fingers=0)), batch_size=1)
+    with pytest.raises(ValueError, match="fingers"):
+        env.set_participants([Anthropometry(fingers=2)])

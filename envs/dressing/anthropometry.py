@@ -66,12 +66,24 @@ class Anthropometry:
     # Half the straight part of the fist's upright capsule: a fist 2 * (fist_radius + 0.015),
     # ~12 cm, from the little finger to the thumb. Not sampled (not in ANTHROPOMETRY_RANGES).
     fist_half_height: float = 0.015
+    # The curled fingers across the fist's front (thumb up, palm in: they lie one above the
+    # other), each a capsule along Y of radius finger_radius flush with the fist's front, with a
+    # groove between neighbours in which a seam can lodge; 0: the bare upright capsule. Not
+    # sampled.
+    fingers: int = 0
+    finger_radius: float = 0.011
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fist_half_height) and self.fist_half_height >= 0):
             raise ValueError(
                 f"Anthropometry.fist_half_height must be >= 0, got {self.fist_half_height}"
             )
+        if not (0 <= self.fingers <= 4 and 0 < self.finger_radius < self.fist_radius):
+            raise ValueError(
+                "Anthropometry: fingers must lie in [0, 4] and finger_radius in (0, fist_radius)"
+            )
+        if 2 * self.fingers * self.finger_radius > 2 * (self.fist_radius + self.fist_half_height):
+            raise ValueError("Anthropometry: the fingers are taller than the fist")
         for name in ANTHROPOMETRY_RANGES:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -111,8 +123,16 @@ class Anthropometry:
         """(name, part, end a, end b, radius) of every collider, fist first."""
         j = self.joints()
         up = torch.tensor([0.0, 0.0, self.fist_half_height], dtype=torch.float64)
+        rho = self.finger_radius
+        half_width = torch.tensor([0.0, 0.6 * self.fist_radius, 0.0], dtype=torch.float64)
+        fingers = []
+        for i in range(self.fingers):  # from the index finger (top) down
+            z = (0.5 * (self.fingers - 1) - i) * 2 * rho
+            c = j["fist"] + torch.tensor([rho - self.fist_radius, 0.0, z], dtype=torch.float64)
+            fingers.append((f"finger_{i}", "fist", c - half_width, c + half_width, rho))
         return [
             ("fist", "fist", j["fist"] - up, j["fist"] + up, self.fist_radius),
+            *fingers,
             ("wrist", "forearm", j["fist"], j["mid_forearm"], self.wrist_radius),
             ("forearm", "forearm", j["mid_forearm"], j["elbow"], self.forearm_radius),
             ("elbow", "forearm", j["elbow"], j["elbow"], self.elbow_radius),

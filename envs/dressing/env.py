@@ -280,6 +280,13 @@ class DressingEnv(EnvBase):
                 f"set_participants needs one participant per env ({self.batch_size[0]}), "
                 f"got {len(participants)}"
             )
+        fingers = self.config.participant.fingers  # fixes the number of arm capsules
+        for arm in participants:
+            if arm.fingers != fingers:
+                raise ValueError(
+                    f"a participant with {arm.fingers} fingers in an env of {fingers} (the "
+                    "number of arm capsules is fixed per env: DressingConfig.participant's)"
+                )
         self._listed = list(participants)
         for b, arm in enumerate(participants):
             if arm != self.participants[b]:
