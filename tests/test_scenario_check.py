@@ -89,3 +89,16 @@ def test_jittered_pulls_move_each_fist_and_keep_its_start():
     )
     shifts = [m["past_fist_x"] - s["past_fist_x"] for m, s in zip(moved, still, strict=True)]
     assert all(0 < abs(d) <= 0.01 for d in shifts)
+
+
+def test_a_participant_override_applies_to_every_listed_arm(tmp_path):
+    """(Had the listed arm kept its bare fist beside the config's fingered one, the env would
+    refuse it: an arm's capsule count is fixed per env.)"""
+    import json
+
+    out = tmp_path / "check.json"
+    args = ["check-scenarios", LISTS, "--list", "validation", "--count", "1", "--out", str(out)]
+    assert main([*args, "--scenarios", "catch", "--set", "participant.fingers=3"]) == 0
+    report = json.loads(out.read_text())
+    assert report["env"] == {"participant": {"fingers": 3}}
+    assert main([*args, "--set", "participant.fingers=9"]) == 2

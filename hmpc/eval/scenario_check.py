@@ -23,12 +23,14 @@ hardly with 0.01 s (6.25 %).
                          [--set garment.grasp_pad_stiffness=100 ...]
 
 ``--set`` overrides the simulator (`hmpc.envs.DressingConfig` keys, as a recipe's ``env:``
-section), so that one command checks a candidate garment or grasp; ``--jitter-repeats N`` adds
+section; ``participant.*`` keys apply to every listed arm), so that one command checks a
+candidate garment, grasp or fist; ``--jitter-repeats N`` adds
 N straight pulls per participant with Table I's fist jitter (+-1 cm per axis).
 """
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -203,7 +205,15 @@ def check_scenarios(
     the ``env`` overrides: the straight pulls' rows and the share that behaves (with
     ``jitter_repeats``, that many more pulls per participant with the fist jittered); with
     ``oracle_horizons``, the oracle's trials (at most ``oracle_steps`` steps) at each of them."""
-    participants = load_participants(path, which)[:count]
+    # A `participant` override (e.g. the fist's fingers) applies to every listed arm.
+    arm_overrides = (env or {}).get("participant", {})
+    try:
+        participants = [
+            dataclasses.replace(arm, **arm_overrides)
+            for arm in load_participants(path, which)[:count]
+        ]
+    except (TypeError, ValueError) as err:
+        raise UserError(f"check-scenarios: participant: {err}") from None
     report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED, "env": env or {}}
     for scenario in scenarios:
         rows = straight_pulls(scenario, participants, env=env)
