@@ -5,6 +5,12 @@ out_dir: data/dressing
 trials: 4000              # the paper used 10,800; see the README for how long this takes here
 trials_per_chunk: 25      # trials simulated together (one batched env) and written as one chunk
 workers: 2                # processes (one per core)
+backend: process          # process: `workers` spawned processes | ray: one Ray task per chunk
+ray:                      # read on backend: ray (pip install -e '.[ray]'; README, "On a cluster")
+  address: null           # null: a local Ray of workers x num_cpus_per_worker CPUs; auto, HOST:PORT: a cluster
+  num_cpus_per_worker: 1  # CPUs Ray reserves for each chunk's task
+  threads_per_worker: 1   # torch threads in each task (the C cloth step is one); 1: the process backend's numbers
+  num_gpus_per_worker: 0  # GPUs reserved per task (a fraction shares one); the chunk runs on `device`
 steps: 600                # 6 s per trial at 100 Hz; a new random action every 20 steps
 seed: 0
 device: cpu

@@ -7,6 +7,8 @@ out_dir: data/dressing_mpc
 trials: 400
 trials_per_chunk: 16      # trials simulated together (one batched env) and written as one chunk
 workers: 2                # processes (one per core)
+backend: process          # process: `workers` spawned processes | ray: one Ray task per chunk
+ray: {from: recipes/collect.yaml}   # the Ray resources, as for random collection
 steps: 600                # 6 s per trial at 100 Hz; one decision every 20 steps
 record_from: 0            # steps driven before the stored `steps` begin (e.g. 900: past the elbow)
 seed: 100000              # away from the random collection's seeds

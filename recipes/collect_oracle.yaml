@@ -10,6 +10,8 @@ out_dir: data/dressing_oracle
 trials: 64
 trials_per_chunk: 8       # trials simulated together; the oracle's shadow holds 28x as many
 workers: 2                # processes (one per core)
+backend: process          # process: `workers` spawned processes | ray: one Ray task per chunk
+ray: {from: recipes/collect.yaml}   # the Ray resources, as for random collection
 steps: 600                # 6 s, as the other collections (aggregated data share one length):
                           # from 15 cm before the fist to the turn at the elbow
 seed: 300000              # away from the random and MPC collections' seeds

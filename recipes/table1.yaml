@@ -23,6 +23,12 @@ max_steps: 1500                # 15 s per trial at most
 batch_size: 48                 # envs simulated together: the (row, trial) grid is cut into
                                # chunks of at most this many, each saved when done
 workers: 2                     # processes (one per core), each simulating one chunk at a time
+backend: process               # process: `workers` spawned processes | ray: one Ray task per chunk
+ray:                           # read on backend: ray (pip install -e '.[ray]'; README, "On a cluster")
+  address: null                # null: a local Ray of workers x num_cpus_per_worker CPUs; auto, HOST:PORT: a cluster
+  num_cpus_per_worker: 1       # CPUs Ray reserves for each chunk's task
+  threads_per_worker: 1        # torch threads in each task; 1: the process backend's numbers
+                               # (no GPUs: Table I's chunks run on the CPU)
 seed: 0
 out_dir: outputs/table1
 progress: true

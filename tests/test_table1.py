@@ -7,14 +7,13 @@ from pathlib import Path
 
 import pytest
 import torch
-import worker_fns
 
 from hmpc.cli import main
 from hmpc.config import UserError, load_recipe
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.scenarios import get_scenario
 from hmpc.eval import table1
-from hmpc.eval.table1 import chunk_layout, in_workers, run_table1
+from hmpc.eval.table1 import chunk_layout, run_table1
 from hmpc.eval.table1_report import check_targets, format_markdown, summarize
 from hmpc.runtime.participants import load_participants
 
@@ -182,25 +181,6 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys, mon
     monkeypatch.setattr(table1, "simulator_digest", lambda: "changed physics")
     with pytest.raises(UserError, match="or simulator"):
         run_table1(_recipe(tmp_path, **overrides))
-
-
-def test_workers_return_every_result_and_a_dead_worker_is_an_error_not_a_hang():
-    assert sorted(in_workers(worker_fns.square, [1, 2, 3], 2, "nothing")) == [1, 4, 9]
-    with pytest.raises(RuntimeError, match="worker process died.*the chunks are kept"):
-        list(in_workers(worker_fns.die_on_two, [1, 2, 3], 2, "the chunks are kept"))
-
-
-def test_every_worker_job_runs_in_a_fresh_process():
-    # A long run's state in a worker (memory, threads) must not carry over to the next chunk.
-    assert len(set(in_workers(worker_fns.pid, [0, 1, 2], 1, "nothing"))) == 3
-
-
-def test_a_failing_worker_job_raises_and_the_jobs_not_started_are_cancelled(tmp_path):
-    jobs = [(i, str(tmp_path)) for i in range(6)]
-    with pytest.raises(ValueError, match="job 0 failed"):
-        list(in_workers(worker_fns.fail_or_touch, jobs, 1, "nothing"))
-    # One worker holds at most two queued jobs when job 0's error arrives; the rest never run.
-    assert not (tmp_path / "5.done").exists()
 
 
 @pytest.mark.slow  # two spawned workers import torch, torchrl and SAPIEN: ~30-50 s here

@@ -31,7 +31,9 @@ Storage: ``out_dir/chunk_00000/ ...`` — one memory-mapped TensorDict per chunk
 the format `hmpc.train.load_dataset` reads, plus ``collection.json`` per chunk. A chunk is
 written to a temporary folder and renamed when complete, so an interrupted job loses at most
 the chunks in flight; rerunning the same command skips finished chunks and, because chunk
-``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. A trial
+``i`` is seeded with ``seed + i``, produces the same dataset as an uninterrupted run. Chunks
+run on the recipe's ``backend`` (:mod:`hmpc.runtime.backend`: ``workers`` processes here, or
+Ray tasks on this machine or a cluster), the same chunk files on either. A trial
 that diverged (``sim_error``), drove the gripper into the arm, left the workspace or hit the
 collection force limit is marked invalid and counted by reason; it is never part of the clean
 data. The recipe's ``guard`` (:class:`hmpc.data.guard.ExplorationGuard`; ``null``: none) keeps
@@ -58,9 +60,9 @@ Per trial: ``measurement`` (T, 13), ``force_map`` (T, 37), ``action`` (T, 4), ``
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
-import multiprocessing as mp
 import os
 import platform
 import shutil
@@ -94,6 +96,7 @@ from hmpc.mpc.policy import (
     model_env_from_recipe,
     mpc_recipe,
 )
+from hmpc.runtime.backend import Backend, worker_threads
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import env_config, make_env, run_episodes
 
@@ -104,6 +107,8 @@ COMMON_KEYS = {
     "trials",
     "trials_per_chunk",
     "workers",
+    "backend",
+    "ray",
     "steps",
     "seed",
     "device",
@@ -120,7 +125,15 @@ DRIVER_KEYS = {
     "mpc": {"mpc", "checkpoints", "horizon_steps", "epsilon", "action_noise"},
     "oracle": {"mpc", "horizon_steps", "epsilon", "action_noise"},
 }
-OPTIONAL_KEYS = {"progress", "driver", "held_out_participants", "record_from", "strain_up_to_force"}
+OPTIONAL_KEYS = {
+    "progress",
+    "driver",
+    "held_out_participants",
+    "record_from",
+    "strain_up_to_force",
+    "backend",  # absent: process (hmpc.runtime.backend)
+    "ray",
+}
 EXCLUSION_REASONS = (keys.SIM_ERROR, keys.SAFETY_STOP, GRIPPER_COLLISION, OUT_OF_REACH)
 # Observation entries stored per step, next to the action.
 RECORDED = (keys.MEASUREMENT, keys.FORCE_MAP, keys.PROGRESS, keys.ARM_IN_SLEEVE, keys.PART_FORCE)
@@ -382,8 +395,8 @@ def strain_histograms(rollout: TensorDictBase, first_end: torch.Tensor, force: f
 
 def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     """Simulates chunk ``index`` (seed ``cfg['seed'] + index``) and writes it atomically."""
-    torch.set_num_threads(1)
     cfg = load_recipe(cfg)
+    torch.set_num_threads(worker_threads(cfg))
     out = Path(cfg["out_dir"])
     final, tmp = out / f"chunk_{index:05d}", out / f".tmp_chunk_{index:05d}"
     seed = int(cfg["seed"]) + index
@@ -523,7 +536,8 @@ def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
     missing = allowed - OPTIONAL_KEYS - set(cfg)
     if missing:
         raise UserError(f"collect recipe (driver {driver!r}) is missing {sorted(missing)}")
-    for k in ("trials", "trials_per_chunk", "workers", "steps"):
+    Backend.from_recipe(cfg, "collect")  # workers, backend, ray
+    for k in ("trials", "trials_per_chunk", "steps"):
         if not isinstance(cfg[k], int) or cfg[k] < 1:
             raise UserError(f"collect.{k} must be an int >= 1, got {cfg[k]!r}")
     if cfg["steps"] % keys.STEPS_PER_DECISION:
@@ -565,15 +579,10 @@ def collect(cfg: dict[str, Any]) -> dict[str, Any]:
         desc="collect",
         initial=(n_chunks - len(todo)) * cfg["trials_per_chunk"],
     )
-    if todo:
-        if cfg["workers"] == 1:
-            for i in todo:
-                bar.update(collect_chunk(i, cfg)["trials"])
-        else:
-            with mp.get_context("spawn").Pool(cfg["workers"]) as pool:
-                jobs = [pool.apply_async(collect_chunk, (i, cfg)) for i in todo]
-                for job in jobs:
-                    bar.update(job.get()["trials"])
+    chunk = functools.partial(collect_chunk, cfg=cfg)
+    kept = f"the chunks done are kept in {out}"
+    for meta in Backend.from_recipe(cfg, "collect").run(chunk, todo, kept):
+        bar.update(meta["trials"])
     bar.close()
     summary = summarize(out, time.perf_counter() - t0)
     (out / "summary.json").write_text(json.dumps(summary, indent=1))

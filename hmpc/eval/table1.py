@@ -4,8 +4,9 @@ Every cell of the paper's protocol is a batch of envs: for each scenario, each r
 (learned MPC at a horizon, the oracle, CEM, MPPI, the straight line) drives ``trials`` envs per
 participant, all rows side by side in one batched env (:class:`~hmpc.runtime.rollout.RowGroups`).
 ``batch_size`` caps the envs simulated together: the (row, trial) grid is then cut into chunks,
-each run (``workers`` processes at a time), saved to ``out_dir/chunks/`` and skipped by a
-rerun (the unit of resumption). Trials
+each run (``workers`` processes at a time, or Ray tasks: ``backend``,
+:mod:`hmpc.runtime.backend`), saved to ``out_dir/chunks/`` and skipped by a rerun (the unit of
+resumption, whichever backend made the chunk). Trials
 differ by the env's velocity noise and a per-trial jitter of the participant's fist
 (``pose_jitter``; the start pose stays that of the listed arm).
 
@@ -21,15 +22,11 @@ from __future__ import annotations
 import copy
 import functools
 import hashlib
-import multiprocessing as mp
 import os
 import time
-from collections.abc import Callable, Iterator
-from concurrent.futures import ProcessPoolExecutor, as_completed
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import Any
 
 import torch
 from tqdm.auto import tqdm
@@ -42,6 +39,7 @@ from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.oracle import OraclePolicy
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 from hmpc.mpc.scripted import StraightLinePolicy
+from hmpc.runtime.backend import Backend, worker_threads
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import env_config, run_row_groups
 
@@ -56,12 +54,15 @@ TABLE1_KEYS = {
     "max_steps",
     "batch_size",
     "workers",
+    "backend",
+    "ray",
     "seed",
     "out_dir",
     "progress",
     "env",
     "render",
 }
+OPTIONAL_KEYS = {"backend", "ray"}  # absent: the process backend (hmpc.runtime.backend)
 RENDER_KEYS = {"recipe", "controller", "horizon_steps", "participant"}
 PARTICIPANT_KEYS = {"file", "list", "count"}
 # Row kinds with horizons (env steps), and their labels in the table.
@@ -70,8 +71,6 @@ ROW_KEYS = {*HORIZON_ROWS, "straight_line"}
 SCENARIOS = ("full_arm", "catch")
 FLAGS = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
 CHUNK_DIR = "chunks"
-T = TypeVar("T")
-R = TypeVar("R")
 
 
 @dataclass(frozen=True)
@@ -129,12 +128,13 @@ def table_rows(rows: dict[str, Any]) -> list[RowSpec]:
 def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
     """The recipe with its checks done (unknown or missing keys, bad values: ``UserError``)."""
     check_keys(recipe, TABLE1_KEYS, "table1")
-    missing = TABLE1_KEYS - set(recipe)
+    missing = TABLE1_KEYS - OPTIONAL_KEYS - set(recipe)
     if missing:
         raise UserError(f"table1 recipe is missing {sorted(missing)}")
     table_rows(recipe["rows"])
-    for key in ("trials", "max_steps", "batch_size", "workers"):
+    for key in ("trials", "max_steps", "batch_size"):
         _positive_int(recipe[key], f"table1.{key}")
+    Backend.from_recipe(recipe, "table1")  # workers, backend, ray
     scenarios = recipe["scenarios"]
     if not scenarios or any(s not in SCENARIOS for s in scenarios):
         raise UserError(
@@ -349,7 +349,7 @@ def simulate_chunk(job: ChunkJob, recipe: dict[str, Any], progress: bool) -> flo
 
     Everything is built from the recipe, so that a worker process needs nothing else.
     """
-    torch.set_num_threads(1)
+    torch.set_num_threads(worker_threads(recipe))
     torch.manual_seed(job.seed)  # CEM and MPPI sample from torch's global generator
     c0 = time.perf_counter()
     rows, arms = table_rows(recipe["rows"]), participants_of(recipe)
@@ -403,21 +403,19 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
                 f"{chunk_dir} or choose another out_dir"
             )
     todo = [job for job in jobs if not job.path.exists()]
-    workers = min(int(recipe["workers"]), max(len(todo), 1))
+    backend = Backend.from_recipe(recipe, "table1")
     bar = tqdm(
         total=len(jobs),
         initial=len(jobs) - len(todo),
         desc="table1 chunks",
         disable=not recipe["progress"],
     )
-    if workers == 1:
-        for job in todo:
-            simulate_chunk(job, recipe, recipe["progress"])
-            bar.update(1)
-    else:  # one process per core; the step bars of several processes would interleave
-        simulate = functools.partial(_simulate, recipe=recipe)
-        for _ in in_workers(simulate, todo, workers, f"the chunks done are kept in {chunk_dir}"):
-            bar.update(1)
+    # Step bars only in this process: those of several workers would interleave.
+    progress = recipe["progress"] and backend.in_this_process(len(todo))
+    simulate = functools.partial(simulate_chunk, recipe=recipe, progress=progress)
+    kept = f"the chunks done are kept in {chunk_dir}"
+    for _ in backend.run(simulate, todo, kept, fresh_process=True):
+        bar.update(1)
     bar.close()
     done = [torch.load(job.path, weights_only=False) for job in jobs]
     wall = time.perf_counter() - t0
@@ -430,39 +428,10 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     return report
 
 
-def in_workers(fn: Callable[[T], R], jobs: list[T], workers: int, kept: str) -> Iterator[R]:
-    """``fn(job)`` for every job in ``workers`` spawned processes, results as they finish. A
-    worker that dies (a crash, the OOM killer) raises ``RuntimeError`` here instead of
-    leaving the run waiting forever for its job; ``kept`` says what survives for a rerun. A
-    job that raises re-raises here, and the jobs not yet started are cancelled. Each job gets
-    a fresh process: a long run's workers grow (~0.2 MB of RSS per simulated env and minute
-    in an oracle chunk), and two 25-47 min oracle workers once died together in CPython's
-    thread-state setup, so no process outlives its chunk."""
-    context = mp.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=context, max_tasks_per_child=1) as pool:
-        futures = [pool.submit(fn, job) for job in jobs]
-        try:
-            for future in as_completed(futures):
-                yield future.result()
-        except BrokenProcessPool:
-            raise RuntimeError(
-                f"a worker process died before its job ended; {kept}: rerun the same command "
-                "to resume"
-            ) from None
-        finally:  # else leaving the pool would first run every job still queued
-            for future in futures:
-                future.cancel()
-
-
-def _simulate(job: ChunkJob, recipe: dict[str, Any]) -> float:
-    return simulate_chunk(job, recipe, progress=False)
-
-
 __all__ = [
     "RowSpec",
     "check_table1_recipe",
     "chunk_layout",
-    "in_workers",
     "run_table1",
     "table_rows",
 ]
