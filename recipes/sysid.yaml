@@ -12,6 +12,8 @@ device: cpu
 progress: true
 weights: {force: 1.0, torque: 100.0}   # per channel, on the MSE in N^2 and (N m)^2
 loss_window_s: 0.01           # the loss compares means over windows this long (0.01: every step)
+heldout_window_s: 0.5         # the held-out measure (fit.json's *_window_rmse, recovery's
+                              # window_rmse_ratio): RMSE of F/T means over windows this long
 replay: path                  # the gripper follows the recorded positions and yaw (what the robot
                               # did); command: the recorded actions (exact without velocity noise)
 # GarmentConfig material fields (envs/dressing/garment.py MATERIAL_FIELDS): bounds, scale
@@ -22,6 +24,11 @@ parameters:
   damping: {low: 0.25, high: 8.0, scale: log, mode: factor}
   areal_density: {low: 0.5, high: 2.0, scale: log, mode: factor}
 landscape_points: 8           # with simulated recordings: loss along each parameter at the truth
+profile:                      # identifiability: the loss along each parameter through the optimum
+  points: 9                   # values across its bounds, on its scale (0: no profiles)
+  move: 0.1                   # the optimum moved by +-10 %: F/T pins a parameter down when
+  rise: 0.25                  # both moves raise the loss by > 25 % and no farther value scores
+                              # below that; recovery within `move` is required of those only
 env:                          # the replay's DressingConfig; its garment is the starting point
   scenario: catch             # only its done flags; every trial starts where it was recorded
   velocity_noise: 0.0         # open loop: the recorded actions exactly

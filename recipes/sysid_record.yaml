@@ -4,11 +4,17 @@
 out_dir: data/sysid
 seed: 0
 device: cpu
-ft_noise: {force: 0.02, torque: 0.002}   # N, N m: std of white F/T sensor noise on the recording
+# F/T sensor noise, on the written recording only (the fit never sees it; docs/sysid.md):
+ft_noise:
+  force: 0.05             # N: std of white noise per axis and 100 Hz sample (ATI-class)
+  torque: 0.003           # N m: the same for torque
+  drift:                  # per trial and axis, a bias ramping from 0 at the tare to a uniform
+    force: 0.1            # draw in +-this [N] at the trial's end
+    torque: 0.0           # [N m]
 env:                      # the "robot": hmpc.envs.DressingConfig fields
   scenario: catch         # the env's own starts are not used (each trial names its start)
-  velocity_noise: 0.0     # the path exactly as commanded: the sensor noise is the only noise
-                          # (with the default 0.0008 m/s the cloth's contacts change, docs/sysid.md)
+  velocity_noise: 0.0008  # m/s: the PR2's compliance (uniform +-0.8 mm/s per component and
+                          # step, the env's model), which moves the gripper off its commands
   force_limit: 1000.0     # nothing stops a recording early
   garment:                # hidden: friction 0.6, stretch x0.5, damping x2, areal density x1.3
     friction: 0.6

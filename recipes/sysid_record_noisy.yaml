@@ -1,14 +1,17 @@
-# Recordings WITH the robot's velocity noise (0.8 mm/s), for the recovery proof under noise
-# (docs/sysid.md, "noisy recordings"): as recipes/sysid_record.yaml, but the noise moves the
-# gripper off its commands (a fit's `replay: path` follows the recorded motion; `replay:
-# command` does not, and a fit on few trials then over-fits the noise). Sixteen fit
-# trials (the three of sysid_record.yaml and thirteen more starts, directions and yaw turns);
-# the same held-out pair. `hmpc sysid-record recipes/sysid_record_noisy.yaml`, then `hmpc sysid
+# Sixteen fit trials (the three of recipes/sysid_record.yaml and thirteen more starts,
+# directions and yaw turns) and the same held-out pair, with the same noise: the robot's
+# velocity noise (0.8 mm/s), which moves the gripper off its commands (a fit's `replay: path`
+# follows the recorded motion; `replay: command` does not, and a fit on few trials then
+# over-fits the noise), and the F/T sensor noise (docs/sysid.md, "noisy recordings").
+# `hmpc sysid-record recipes/sysid_record_noisy.yaml`, then `hmpc sysid
 # recipes/sysid.yaml --set trials=data/sysid_noisy16/fit --set heldout=data/sysid_noisy16/heldout ...`.
 out_dir: data/sysid_noisy16
 seed: 0
 device: cpu
-ft_noise: {force: 0.02, torque: 0.002}   # N, N m: std of white F/T sensor noise on the recording
+ft_noise:                 # as recipes/sysid_record.yaml: N, N m, on the recording only
+  force: 0.05
+  torque: 0.003
+  drift: {force: 0.1, torque: 0.0}
 env:
   scenario: catch
   velocity_noise: 0.0008  # the robot's compliance, as in collection and evaluation

@@ -1,4 +1,5 @@
-"""System identification: parameter space, recipes, converter, replay, the CMA-ES loop, resume."""
+"""System identification: parameter space, recipes, converter, the recording's noise model,
+replay, the CMA-ES loop, resume, the held-out measure and the profiles."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ from hmpc.envs.dressing.garment import GarmentConfig
 from hmpc.sysid import fit as fit_module
 from hmpc.sysid.convert import COLUMNS, convert_log, read_log, resample
 from hmpc.sysid.params import Parameter, ParameterSpace
-from hmpc.sysid.record import record, scripted_actions
+from hmpc.sysid.record import SensorNoise, record, scripted_actions
 from hmpc.sysid.replay import channel_errors, load_trials, make_replay_env, replay
 
 ROOT = Path(__file__).parents[1]
@@ -29,6 +30,7 @@ SPACE = {
     "friction": {"low": 0.2, "high": 1.2, "scale": "linear", "mode": "absolute"},
     "stretch_stiffness": {"low": 0.2, "high": 5.0, "scale": "log", "mode": "factor"},
 }
+NO_FT_NOISE = {"force": 0.0, "torque": 0.0, "drift": {"force": 0.0, "torque": 0.0}}
 
 
 # --- parameters ------------------------------------------------------------------------------
@@ -102,6 +104,11 @@ def test_shipped_recipes_are_valid(monkeypatch):
         ({"replay": "actions"}, "replay must be one of"),
         ({"loss_window_s": 0.015}, "loss_window_s must be a multiple of the 0.01 s step"),
         ({"loss_window_s": 0.0}, "loss_window_s must be a multiple"),
+        ({"heldout_window_s": 0.333}, "heldout_window_s must be a multiple"),
+        ({"profile": {"points": 1}}, "profile.points must be 0"),
+        ({"profile": {"move": 1.5}}, r"profile.move must lie in \(0, 1\)"),
+        ({"profile": {"rise": 0}}, "profile.rise must be a number > 0"),
+        ({"profile": {"step": 0.1}}, "unknown sysid.profile key"),
     ],
 )
 def test_bad_sysid_recipe_names_the_problem(tmp_path, changes, message):
@@ -126,6 +133,59 @@ def test_scripted_actions_check_segments():
         scripted_actions([["forward", 0.25]], dirs, 0.1)
     with pytest.raises(UserError, match="unknown direction"):
         scripted_actions([["sideways", 0.2]], dirs, 0.1)
+
+
+# --- the recording's sensor noise -----------------------------------------------------------
+def test_white_ft_noise_has_zero_mean_and_the_recipes_std():
+    noise = SensorNoise(force=0.05, torque=0.003, drift_force=0.0, drift_torque=0.0)
+    clean = torch.randn(50, 400, keys.MEAS_DIM, generator=torch.Generator().manual_seed(1))
+    noisy = noise.apply(clean, torch.Generator().manual_seed(0))
+    for sl, std in ((keys.FORCE, 0.05), (keys.TORQUE, 0.003)):
+        added = (noisy - clean)[..., sl]  # 60,000 samples: the std's own error is ~0.3 %
+        assert abs(float(added.mean())) < 3 * std / math.sqrt(added.numel())
+        assert float(added.std()) == pytest.approx(std, rel=0.02)
+    untouched = [keys.POS, keys.VEL, keys.YAW]
+    assert all(torch.equal(noisy[..., sl], clean[..., sl]) for sl in untouched)
+    again = noise.apply(clean, torch.Generator().manual_seed(0))
+    assert torch.equal(again, noisy)  # seeded: reproducible
+
+
+def test_bias_drift_ramps_from_the_tare_and_stays_within_its_bound():
+    noise = SensorNoise(force=0.0, torque=0.0, drift_force=0.1, drift_torque=0.004)
+    bias = noise.apply(torch.zeros(2000, 20, keys.MEAS_DIM), torch.Generator().manual_seed(0))
+    for sl, bound in ((keys.FORCE, 0.1), (keys.TORQUE, 0.004)):
+        drift = bias[..., sl]
+        assert float(drift[:, 0].abs().max()) == 0.0  # zero at the tare
+        assert float(drift.abs().max()) <= bound * (1 + 1e-6)
+        end = drift[:, -1]
+        assert float(end.abs().max()) > 0.95 * bound  # the bound is used, not just respected
+        assert abs(float(end.mean())) < 0.05 * bound  # no bias across trials
+        ramp = torch.linspace(0, 1, 20)[None, :, None]
+        torch.testing.assert_close(drift, ramp * end[:, None], atol=1e-7, rtol=0)  # slow: linear
+
+
+@pytest.mark.parametrize(
+    ("ft_noise", "message"),
+    [
+        ({"forces": 0.05}, r"unknown sysid-record.ft_noise key\(s\) \['forces'\]"),
+        ({"force": -0.01}, "sysid-record.ft_noise.force must be a number >= 0"),
+        ({"drift": {"force": "a lot"}}, "sysid-record.ft_noise.drift.force must be a number"),
+        ({"drift": {"yaw": 0.1}}, "unknown sysid-record.ft_noise.drift key"),
+        ({"drift": 0.1}, "ft_noise.drift must map"),
+        (0.05, "sysid-record.ft_noise must map"),
+    ],
+)
+def test_bad_ft_noise_names_the_key(ft_noise, message):
+    with pytest.raises(UserError, match=message):
+        SensorNoise.from_config(ft_noise)
+
+
+def test_recipe_defaults_are_the_robots_noise():
+    assert SensorNoise.from_config({}) == SensorNoise(0.05, 0.003, 0.1, 0.0)
+    shipped = load_recipe(ROOT / "recipes" / "sysid_record.yaml")
+    assert SensorNoise.from_config(shipped["ft_noise"]) == SensorNoise()
+    # the PR2's +-0.8 mm/s: the env's own velocity noise, not a second model
+    assert shipped["env"]["velocity_noise"] == DressingConfig().velocity_noise == 0.0008
 
 
 # --- converter -------------------------------------------------------------------------------
@@ -211,17 +271,32 @@ def test_start_positions_override_the_scenario_start():
         env.set_start_positions(torch.zeros(3, 3))
 
 
-def _record_small(tmp_path: Path, garment: dict, noise: float = 0.0) -> Path:
+def _record_small(
+    tmp_path: Path, garment: dict, noise: float = 0.0, ft_noise: dict = NO_FT_NOISE
+) -> Path:
     recipe = {
         "out_dir": str(tmp_path / "data"),
         "seed": 0,
-        "ft_noise": {},
+        "ft_noise": ft_noise,
         "env": {"scenario": "catch", "velocity_noise": noise, "garment": garment},
         "candidates": {"from": str(ROOT / "recipes" / "mpc.yaml")},
         "sets": {"fit": [{"start": "catch", "segments": [[[0.2, 0.0, 0.05, 0.0], 0.4]]}]},
     }
     record(recipe)
     return tmp_path / "data" / "fit"
+
+
+def test_sensor_noise_lands_on_the_recording_only(tmp_path):
+    hidden = {"areal_density": 0.24}
+    clean = load_trials(_record_small(tmp_path / "clean", hidden))[keys.MEASUREMENT]
+    path = _record_small(tmp_path / "noisy", hidden, ft_noise={})  # the recipe's defaults
+    noisy = load_trials(path)[keys.MEASUREMENT]
+    # The same simulated trial (the gripper's path untouched); only its F/T carries the noise.
+    for sl in (keys.POS, keys.VEL, keys.YAW):
+        assert torch.equal(noisy[..., sl], clean[..., sl])
+    added = (noisy - clean)[..., keys.FORCE]
+    assert 0.03 < float(added.std()) < 0.08  # 0.05 N white plus a drift of <= 0.1 N
+    assert json.loads((path / "record.json").read_text())["ft_noise"]["force"] == 0.05
 
 
 def test_windowed_errors_compare_force_levels_not_the_timing_of_each_slip():

@@ -12,18 +12,31 @@ instead of the steps (`hmpc.sysid.replay.channel_errors`); the reported RMSEs ar
 A candidate whose cloth diverges in any trial is given twice the generation's worst finite
 loss (counted in the log). The search starts at the replay garment (``env.garment``, the defaults).
 
+After the fit, every garment scored (the defaults, the fit and, for simulated recordings, the
+hidden one) reports two errors per channel and set: the per-step RMSE and the RMSE of F/T means
+over windows of ``heldout_window_s`` (the held-out measure: a garment sets the force's level
+over a stretch of a trial smoothly and the timing of each fold and slip chaotically). On noisy
+recordings the hidden garment's error is the noise floor, and ``recovery`` the ratios to it.
+
+Identifiability (``profile``, :func:`profiles`, :func:`pinned`): the fit's loss along each
+parameter through the optimum, the others held there, at ``points`` values across its bounds
+in its own scale and at the optimum moved by +-``move``; F/T pins a parameter down when each
+such move raises the loss by at least ``rise`` (relative) and no value farther away scores
+below that. Recovery within ``move`` is then required of the pinned parameters only.
+
 Outputs in ``out_dir``: ``log.jsonl`` (one record per generation), ``state.pkl`` (the CMA-ES
 state; rerunning the same command resumes from it, and a larger ``generations`` extends a finished
 run), ``fitted_env.yaml`` (``env: {garment: ...}``, a `DressingConfig` override for any recipe's
 ``env:`` section), ``fit.json`` (parameters and F/T errors of the defaults and the fit, on the fit
-and the held-out trials; with the truth when the trials were recorded in simulation), plots and
-an offline wandb run under ``out_dir/wandb``.
+and the held-out trials; with the truth when the trials were recorded in simulation; the
+profiles), plots (``profile.png`` among them) and an offline wandb run under ``out_dir/wandb``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import os
 import pickle
 import time
@@ -71,6 +84,8 @@ SYSID_KEYS = {
     "landscape_points",
     "replay",
     "loss_window_s",
+    "heldout_window_s",
+    "profile",
 }
 # What a resumed run must share with the run that wrote the state.
 RUN_IDENTITY = (
@@ -78,6 +93,10 @@ RUN_IDENTITY = (
     "loss_window_s",
 )  # fmt: skip
 WANDB_KEYS = {"mode", "project"}
+# Identifiability (module doc): values across the bounds, the relative move and the loss rise.
+PROFILE_DEFAULTS = {"points": 9, "move": 0.1, "rise": 0.25}
+# The windows of the loss and of the held-out measure [s], and their defaults.
+WINDOWS = {"loss_window_s": keys.CONTROL_DT, "heldout_window_s": 0.5}
 # The truth with every fitted parameter times (1 + NUDGE), scored beside it in fit.json.
 NUDGED, NUDGE = "truth_nudged", 1e-6
 
@@ -111,14 +130,16 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     cfg["replay"] = cfg.get("replay", "path")  # named in the run's identity either way
     if cfg["replay"] not in REPLAYS:
         raise UserError(f"sysid.replay must be one of {list(REPLAYS)}, got {cfg['replay']!r}")
-    cfg["loss_window_s"] = cfg.get("loss_window_s", keys.CONTROL_DT)
-    window = cfg["loss_window_s"]
-    steps = window / keys.CONTROL_DT if isinstance(window, (int, float)) else float("nan")
-    if isinstance(window, bool) or not (steps >= 1 and abs(steps - round(steps)) < 1e-6):
-        raise UserError(
-            f"sysid.loss_window_s must be a multiple of the {keys.CONTROL_DT} s step, "
-            f">= {keys.CONTROL_DT}, got {window!r}"
-        )
+    for key, default in WINDOWS.items():
+        cfg[key] = cfg.get(key, default)
+        window = cfg[key]
+        steps = window / keys.CONTROL_DT if isinstance(window, (int, float)) else float("nan")
+        if isinstance(window, bool) or not (steps >= 1 and abs(steps - round(steps)) < 1e-6):
+            raise UserError(
+                f"sysid.{key} must be a multiple of the {keys.CONTROL_DT} s step, "
+                f">= {keys.CONTROL_DT}, got {window!r}"
+            )
+    cfg["profile"] = check_profile(cfg.get("profile", {}))
     unknown = set(cfg.get("wandb", {})) - WANDB_KEYS
     if unknown:
         raise UserError(f"sysid.wandb: unknown key(s) {sorted(unknown)}")
@@ -127,6 +148,37 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     ParameterSpace.from_config(cfg["parameters"])
     replay_config(cfg)
     return cfg
+
+
+def check_profile(profile: Any) -> dict[str, Any]:
+    """``sysid.profile`` with its defaults (`PROFILE_DEFAULTS`); :class:`UserError` naming a
+    bad value."""
+    if not isinstance(profile, Mapping):
+        raise UserError(f"sysid.profile must map some of {sorted(PROFILE_DEFAULTS)} to values")
+    check_keys(profile, set(PROFILE_DEFAULTS), "sysid.profile")
+    out = {**PROFILE_DEFAULTS, **profile}
+    points, move, rise = out["points"], out["move"], out["rise"]
+    if not isinstance(points, int) or isinstance(points, bool) or points < 0 or points == 1:
+        raise UserError(f"sysid.profile.points must be 0 (none) or an int >= 2, got {points!r}")
+    if isinstance(move, bool) or not isinstance(move, (int, float)) or not 0 < move < 1:
+        raise UserError(f"sysid.profile.move must lie in (0, 1) (relative), got {move!r}")
+    if isinstance(rise, bool) or not isinstance(rise, (int, float)) or not rise > 0:
+        raise UserError(f"sysid.profile.rise must be a number > 0 (relative), got {rise!r}")
+    return out
+
+
+def window_steps(cfg: Mapping[str, Any], key: str, sets: Mapping[str, TensorDict]) -> int:
+    """The steps of the window ``cfg[key]`` (`WINDOWS`); :class:`UserError` if a set's trials
+    are shorter."""
+    window = round(cfg[key] / keys.CONTROL_DT)
+    for name, trials in sets.items():
+        steps = trials[keys.MEASUREMENT].shape[1]
+        if window > steps:
+            raise UserError(
+                f"sysid.{key} {cfg[key]} s is longer than the {name} trials "
+                f"({steps} steps of {keys.CONTROL_DT} s)"
+            )
+    return window
 
 
 def replay_config(cfg: Mapping[str, Any]) -> DressingConfig:
@@ -204,12 +256,11 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
     base = config.garment
     weights = cfg.get("weights", {"force": 1.0})
     trials = load_trials(cfg["trials"])
-    window = round(cfg["loss_window_s"] / keys.CONTROL_DT)
-    if window > trials[keys.MEASUREMENT].shape[1]:
-        raise UserError(
-            f"sysid.loss_window_s {cfg['loss_window_s']} s is longer than the recorded trials "
-            f"({trials[keys.MEASUREMENT].shape[1]} steps of {keys.CONTROL_DT} s)"
-        )
+    sets = {"fit": trials}
+    if cfg.get("heldout"):
+        sets["heldout"] = load_trials(cfg["heldout"])
+    window = window_steps(cfg, "loss_window_s", {"fit": trials})
+    window_steps(cfg, "heldout_window_s", sets)  # before the fit, not after it
     replayer = Replayer(config, cfg.get("device", "cpu"), cfg["replay"], window)
     x0 = space.to_unit(space.values_of(base, base))
     if ((x0 < 0) | (x0 > 1)).any():
@@ -263,7 +314,7 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
     finally:
         bar.close()
         log.close()
-    return finish(out, cfg, space, es.result.xbest, replayer, trials)
+    return finish(out, cfg, space, es.result.xbest, replayer, sets)
 
 
 def finish(
@@ -272,12 +323,15 @@ def finish(
     space: ParameterSpace,
     best: Sequence[float],
     replayer: Replayer,
-    trials: TensorDict,
+    sets: Mapping[str, TensorDict],
 ) -> dict[str, Any]:
-    """Writes ``fitted_env.yaml``, ``fit.json`` and the plots for the best point found."""
+    """Writes ``fitted_env.yaml``, ``fit.json`` and the plots for the best point found;
+    ``sets``: the ``fit`` trials and, if any, the ``heldout`` ones."""
     from hmpc.sysid import plots
 
     base, weights = replayer.config.garment, cfg.get("weights", {"force": 1.0})
+    trials = sets["fit"]
+    measure = window_steps(cfg, "heldout_window_s", sets)
     fitted = space.garment(base, space.to_values(best))
     garments = {"default": base, "fitted": fitted}
     truth = _recorded_garment(Path(cfg["trials"]))
@@ -298,22 +352,33 @@ def finish(
         "parameters": {name: space.values_of(g, base) for name, g in garments.items()},
         "fitted_env": fragment["env"],
         "generations": _generations(out),
+        "heldout_window_s": cfg["heldout_window_s"],
     }
-    sets = {"fit": trials}
-    if cfg.get("heldout"):
-        sets["heldout"] = load_trials(cfg["heldout"])
     replays = {}
     for set_name, set_trials in sets.items():
         scored = replayer.score(list(garments.values()), set_trials, weights)
+        windowed = channel_errors(scored["simulated"], set_trials[keys.MEASUREMENT], measure)
         replays[set_name] = scored["simulated"]
         report[set_name] = {
             name: {
                 "loss": float(scored["loss"][i]),
                 **{f"{c}_rmse": float(scored[f"{c}_rmse"][i]) for c in CHANNELS},
+                **{f"{c}_window_rmse": float(windowed[c][i]) for c in CHANNELS},
                 "diverged": bool(scored["diverged"][i]),
             }
             for i, name in enumerate(garments)
         }
+    settings = cfg["profile"]
+    if settings["points"]:
+        loss0 = report["fit"]["fitted"]["loss"]
+        report["profile"] = {
+            **settings,
+            "loss_at_optimum": loss0,
+            "parameters": profiles(space, best, loss0, settings, replayer, trials, weights),
+        }
+        plots.plot_profiles(
+            report["profile"], report["parameters"].get("truth"), out / "profile.png"
+        )
     if truth is not None:
         report["recovery"] = recovery(report, space, sets)
         points = cfg.get("landscape_points", 0)
@@ -340,25 +405,37 @@ def finish(
 def recovery(
     report: Mapping[str, Any], space: ParameterSpace, sets: Mapping[str, TensorDict]
 ) -> dict[str, Any]:
-    """Relative parameter errors of the fit against the truth, and the held-out RMSE ratios
-    fitted / truth (1.0: as good as the simulator with the hidden parameters) and fitted /
-    truth moved by one part in a million (the same where the F/T is smooth in the parameters,
-    nearer 1 where it is chaotic)."""
+    """Relative parameter errors of the fit against the truth, and the held-out ratios fitted /
+    truth (1.0: as good as the simulator with the hidden parameters, whose error on noisy
+    recordings is the noise floor) and fitted / truth moved by one part in a million (the same
+    where the F/T is smooth in the parameters, nearer 1 where it is chaotic), of the per-step
+    RMSE (``rmse_ratio*``) and of the windowed one (``window_rmse_ratio*``, the target).
+
+    With profiles, the parameters F/T pins down (``required``: their recovery within the
+    profile's ``move`` is what a fit must meet, ``met``; None when none is pinned)."""
     fit, truth = report["parameters"]["fitted"], report["parameters"]["truth"]
     out: dict[str, Any] = {
         "relative_error": {n: abs(fit[n] - truth[n]) / abs(truth[n]) for n in space.names}
     }
     scored_on = "heldout" if "heldout" in sets else "fit"
     out["rmse_ratio_set"] = scored_on
-    out["rmse_ratio"] = {
-        c: report[scored_on]["fitted"][f"{c}_rmse"] / report[scored_on]["truth"][f"{c}_rmse"]
-        for c in CHANNELS
-    }
-    if NUDGED in report[scored_on]:
-        out["rmse_ratio_to_nudged_truth"] = {
-            c: report[scored_on]["fitted"][f"{c}_rmse"] / report[scored_on][NUDGED][f"{c}_rmse"]
-            for c in CHANNELS
+    scored = report[scored_on]
+    for prefix, error in (("rmse_ratio", "rmse"), ("window_rmse_ratio", "window_rmse")):
+        out[prefix] = {
+            c: scored["fitted"][f"{c}_{error}"] / scored["truth"][f"{c}_{error}"] for c in CHANNELS
         }
+        if NUDGED in scored:
+            out[f"{prefix}_to_nudged_truth"] = {
+                c: scored["fitted"][f"{c}_{error}"] / scored[NUDGED][f"{c}_{error}"]
+                for c in CHANNELS
+            }
+    if "profile" in report:
+        tolerance = report["profile"]["move"]
+        pinned_down = report["profile"]["parameters"]
+        out["tolerance"] = tolerance
+        out["required"] = [n for n in space.names if pinned_down[n]["identifiable"]]
+        out["recovered"] = {n: out["relative_error"][n] <= tolerance for n in space.names}
+        out["met"] = all(out["recovered"][n] for n in out["required"]) if out["required"] else None
     return out
 
 
@@ -375,20 +452,116 @@ def landscape(
     the others at the truth: a flat curve means F/T cannot identify that parameter."""
     at_truth = space.values_of(truth, base)
     out = {}
-    for i, p in enumerate(space.parameters):
-        grid = np.linspace(0.0, 1.0, points)
-        values = []
-        for u in grid:
-            unit = space.to_unit(at_truth)
-            unit[i] = u
-            values.append(space.to_values(unit))
-        scored = replayer.score([space.garment(base, v) for v in values], trials, weights)
+    for p in space.parameters:
+        values = [p.to_value(u) for u in np.linspace(0.0, 1.0, points)]
+        loss, _ = _losses_along(space, at_truth, p.name, values, replayer, trials, weights)
+        out[p.name] = {"values": values, "loss": loss, "truth": at_truth[p.name]}
+    return out
+
+
+def profiles(
+    space: ParameterSpace,
+    optimum: Sequence[float],
+    optimum_loss: float,
+    settings: Mapping[str, Any],
+    replayer: Replayer,
+    trials: TensorDict,
+    weights: Mapping[str, float],
+) -> dict[str, Any]:
+    """Per parameter, the fit's loss along it through the ``optimum`` (a unit-cube point, the
+    others held there): ``settings['points']`` values across its bounds in its own scale and the
+    optimum's value times 1 -+ ``settings['move']`` (clipped to the bounds), one batch per
+    parameter; with what :func:`pinned` makes of them."""
+    at_optimum = space.to_values(optimum)
+    points, move = settings["points"], settings["move"]
+    out = {}
+    for p in space.parameters:
+        value = at_optimum[p.name]
+        moved = [min(max(value * (1 + step), p.low), p.high) for step in (-move, move)]
+        values = [p.to_value(u) for u in np.linspace(0.0, 1.0, points)] + moved
+        loss, diverged = _losses_along(space, at_optimum, p.name, values, replayer, trials, weights)
         out[p.name] = {
-            "values": [v[p.name] for v in values],
-            "loss": penalised(scored["loss"], scored["diverged"]),
-            "truth": at_truth[p.name],
+            "scale": p.scale,
+            "optimum": value,
+            "values": values[:points],
+            "loss": loss[:points],
+            "diverged": diverged[:points],
+            "moved_values": moved,
+            "moved_loss": loss[points:],
+            **pinned(
+                value,
+                optimum_loss,
+                list(zip(values[:points], loss[:points], strict=True)),
+                list(zip(moved, loss[points:], strict=True)),
+                move,
+                settings["rise"],
+            ),
         }
     return out
+
+
+def pinned(
+    optimum: float,
+    optimum_loss: float,
+    grid: Sequence[tuple[float, float]],
+    moved: Sequence[tuple[float, float]],
+    move: float,
+    rise: float,
+) -> dict[str, Any]:
+    """What a profile says of its parameter: ``grid`` and ``moved`` are (value, loss) pairs
+    across the bounds and at ``optimum`` times 1 -+ ``move`` (a side clipped onto the optimum
+    by a bound is left out).
+
+    - ``rise``: the smaller relative loss rise of the two moves (None at a zero loss);
+    - ``curvature``: d^2 loss / dx^2 at x = value / optimum = 1, the central difference of the
+      moves (None when a bound clipped one): a quadratic ``a (v - v*)^2`` gives ``2 a v*^2``;
+    - ``interval``: the values of the profile scoring at most ``(1 + rise) * optimum_loss``,
+      the range the data cannot tell from the optimum (at the grid's resolution);
+    - ``identifiable``: every move and every grid value farther than the move from the
+      optimum scores above that: F/T pins the parameter down to +-``move``.
+
+    Example:
+        >>> grid = [(v, (v - 0.6) ** 2 + 0.01) for v in (0.2, 0.4, 0.6, 0.8, 1.0)]
+        >>> moved = [(v, (v - 0.6) ** 2 + 0.01) for v in (0.54, 0.66)]
+        >>> out = pinned(0.6, 0.01, grid, moved, move=0.1, rise=0.25)
+        >>> round(out["rise"], 3), round(out["curvature"], 3), out["interval"], out["identifiable"]
+        (0.36, 0.72, [0.6, 0.6], True)
+    """
+    threshold = (1 + rise) * optimum_loss
+    sides = [(v, loss) for v, loss in moved if v != optimum]
+    far = [loss for v, loss in grid if abs(v - optimum) > move * abs(optimum)]
+    near = [v for v, loss in (*grid, *sides) if loss <= threshold] + [optimum]
+    unclipped = len(sides) == 2 and all(
+        math.isclose(v, optimum * (1 + step), rel_tol=1e-9)
+        for (v, _), step in zip(sides, (-move, move), strict=True)
+    )
+    relative = sides and optimum_loss > 0
+    curvature = (sides[0][1] + sides[1][1] - 2 * optimum_loss) / move**2 if unclipped else None
+    return {
+        "rise": min(loss for _, loss in sides) / optimum_loss - 1 if relative else None,
+        "curvature": curvature,
+        "interval": [min(near), max(near)],
+        "identifiable": bool(sides)
+        and all(loss > threshold for _, loss in sides)
+        and all(loss > threshold for loss in far),
+    }
+
+
+def _losses_along(
+    space: ParameterSpace,
+    center: Mapping[str, float],
+    name: str,
+    values: Sequence[float],
+    replayer: Replayer,
+    trials: TensorDict,
+    weights: Mapping[str, float],
+) -> tuple[list[float], list[bool]]:
+    """The loss (`penalised`) and divergence of ``center`` with parameter ``name`` set to each
+    of ``values``, in one batch."""
+    base = replayer.config.garment
+    garments = [space.garment(base, {**center, name: v}) for v in values]
+    scored = replayer.score(garments, trials, weights)
+    return penalised(scored["loss"], scored["diverged"]), scored["diverged"].tolist()
 
 
 def _recorded_garment(trials_dir: Path) -> GarmentConfig | None:
@@ -483,4 +656,4 @@ class _RunLog:
             self.run = None
 
 
-__all__ = ["Replayer", "check_sysid_config", "penalised", "run_sysid"]
+__all__ = ["Replayer", "check_sysid_config", "penalised", "pinned", "profiles", "run_sysid"]

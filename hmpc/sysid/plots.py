@@ -1,4 +1,5 @@
-"""Figures of a system identification run (matplotlib, Agg): F/T traces, losses, landscapes."""
+"""Figures of a system identification run (matplotlib, Agg): F/T traces, losses, landscapes,
+profiles."""
 
 from __future__ import annotations
 
@@ -85,6 +86,37 @@ def plot_landscape(
         ax.set_xlabel(name)
     axes[0, 0].set_ylabel("loss")
     axes[0, 0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def plot_profiles(
+    profile: Mapping[str, Any], truth: Mapping[str, float] | None, path: Path
+) -> None:
+    """The fit's loss along each parameter through the optimum (``fit.json``'s ``profile``):
+    the grid across the bounds (dots, on the parameter's own scale), the moves by +-``move``
+    (squares, the band shaded), the optimum (a star), the loss a move must exceed for the
+    parameter to count as pinned down (dotted) and, for simulated recordings, the truth."""
+    curves = profile["parameters"]
+    loss0 = profile["loss_at_optimum"]
+    threshold = (1 + profile["rise"]) * loss0
+    fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.3), squeeze=False)
+    for ax, (name, curve) in zip(axes[0], curves.items(), strict=True):
+        v0 = curve["optimum"]
+        ax.axvspan(v0 * (1 - profile["move"]), v0 * (1 + profile["move"]), color="C0", alpha=0.12)
+        ax.plot(curve["values"], curve["loss"], "o-", ms=3, label="profile")
+        ax.plot(curve["moved_values"], curve["moved_loss"], "s", color="C0", ms=5)
+        ax.plot([v0], [loss0], "*", color="C3", ms=10, label="optimum")
+        ax.axhline(threshold, color="0.4", ls=":", lw=1, label=f"+{profile['rise']:.0%} loss")
+        if truth is not None:
+            ax.axvline(truth[name], color="k", ls="--", lw=1, label="truth")
+        ax.set_xscale(curve["scale"])
+        ax.set_yscale("log")
+        ax.set_xlabel(name)
+        ax.set_title("pinned down" if curve["identifiable"] else "not pinned down", fontsize=9)
+    axes[0, 0].set_ylabel("fit loss")
+    axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)

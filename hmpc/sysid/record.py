@@ -4,8 +4,17 @@
 piecewise-constant actions) with the recipe's garment, as a robot would be driven for system
 identification, and writes each set of trials (e.g. ``fit``, ``heldout``) as a recorded-trials
 directory (`hmpc.sysid.replay`): ``out_dir/<set>/chunk_00000/`` plus ``record.json`` with the
-hidden garment, so that a fit can be scored against the truth. The env keeps its velocity noise
-(the robot's compliance) and white F/T sensor noise is added to the recording.
+hidden garment, so that a fit can be scored against the truth.
+
+What a robot's log carries and the simulator does not model, so that a fit meets what it would
+meet on the robot:
+
+- the PR2's velocity noise, ``env.velocity_noise`` (uniform in +-0.8 mm/s per component and
+  step by default; `hmpc.envs.DressingConfig`): the env's own model of the robot's compliance,
+  which moves the gripper off its commands, so the recorded path is the executed one;
+- F/T sensor noise (:class:`SensorNoise`, ``ft_noise``): white noise on every F/T sample and a
+  slow per-trial bias drift, added to what is written as the recording and to nothing else (the
+  simulated trial runs without it, and no fit reads it: ``record.json`` states it for a reader).
 
 Excitation: a free pull in air makes F/T depend on mass and drag only, and the tare removes the
 weight. Contact with the arm makes it depend on the rest: a sleeve caught at the fist loads the
@@ -19,6 +28,7 @@ import dataclasses
 import json
 import shutil
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +45,71 @@ from hmpc.sysid.replay import run_open_loop
 
 RECORD_KEYS = {"out_dir", "seed", "device", "ft_noise", "env", "candidates", "sets"}
 TRIAL_KEYS = {"start", "segments"}  # and optionally "offset"
+FT_NOISE_KEYS = {"force", "torque", "drift"}
+DRIFT_KEYS = {"force", "torque"}
+
+
+@dataclass(frozen=True)
+class SensorNoise:
+    """F/T sensor noise on a simulated recording, per trial and axis (recipe ``ft_noise``).
+
+    - ``force`` [N], ``torque`` [N m]: std of white noise on every 100 Hz sample (the defaults:
+      an ATI-class sensor at 100 Hz);
+    - ``drift_force`` [N], ``drift_torque`` [N m]: a bias that ramps linearly from 0 at the
+      tare (row 0, where the robot zeroed the sensor) to a value drawn uniformly in
+      +-``drift_*`` at the trial's last row: the slow thermal drift of a strain gauge, bounded
+      by ``drift_*`` throughout (the default 0.1 N; no default for torque is measured, so 0).
+
+    Example:
+        >>> noise = SensorNoise(force=0.0, torque=0.0, drift_force=0.1)
+        >>> noisy = noise.apply(torch.zeros(1, 5, keys.MEAS_DIM), torch.Generator().manual_seed(0))
+        >>> bias = noisy[0, :, keys.FORCE]
+        >>> bias[0].tolist(), bool(bias.abs().max() <= 0.1), bool(noisy[..., keys.POS].any())
+        ([0.0, 0.0, 0.0], True, False)
+    """
+
+    force: float = 0.05
+    torque: float = 0.003
+    drift_force: float = 0.1
+    drift_torque: float = 0.0
+
+    @classmethod
+    def from_config(cls, config: Any) -> SensorNoise:
+        """``{force, torque, drift: {force, torque}}`` [N, N m], each optional (the defaults);
+        :class:`UserError` naming a bad key or value."""
+        where = "sysid-record.ft_noise"
+        if not isinstance(config, Mapping):
+            raise UserError(f"{where} must map force, torque and drift to stds [N, N m]")
+        check_keys(config, FT_NOISE_KEYS, where)
+        drift = config.get("drift", {})
+        if not isinstance(drift, Mapping):
+            raise UserError(f"{where}.drift must map force and torque to bounds [N, N m]")
+        check_keys(drift, DRIFT_KEYS, f"{where}.drift")
+        values = {
+            "force": (config.get("force", cls.force), f"{where}.force"),
+            "torque": (config.get("torque", cls.torque), f"{where}.torque"),
+            "drift_force": (drift.get("force", cls.drift_force), f"{where}.drift.force"),
+            "drift_torque": (drift.get("torque", cls.drift_torque), f"{where}.drift.torque"),
+        }
+        for value, key in values.values():
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or value < 0:
+                raise UserError(f"{key} must be a number >= 0, got {value!r}")
+        return cls(**{name: float(value) for name, (value, _) in values.items()})
+
+    def apply(self, measurement: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+        """A copy of (N, T, 13) measurements with the noise on their F/T (class doc); the
+        other channels are returned untouched."""
+        n, t = measurement.shape[:2]
+        noisy = measurement.clone()
+        ramp = torch.linspace(0.0, 1.0, t)[None, :, None]  # 0 at the tare, 1 at the last row
+        for sl, std, bound in (
+            (keys.FORCE, self.force, self.drift_force),
+            (keys.TORQUE, self.torque, self.drift_torque),
+        ):
+            white = std * torch.randn(n, t, 3, generator=generator)
+            end = bound * (2 * torch.rand(n, 1, 3, generator=generator) - 1)
+            noisy[..., sl] += white + ramp * end
+        return noisy
 
 
 def scripted_actions(
@@ -92,9 +167,7 @@ def check_record_config(cfg: dict[str, Any]) -> dict[str, Any]:
                 raise UserError(
                     f"sysid-record.sets.{name}: a trial is {{start, segments[, offset]}}"
                 )
-    for channel in cfg.get("ft_noise", {}):
-        if channel not in ("force", "torque"):
-            raise UserError(f"sysid-record.ft_noise: unknown channel {channel!r}")
+    SensorNoise.from_config(cfg.get("ft_noise", {}))
     return cfg
 
 
@@ -107,6 +180,7 @@ def record(cfg: dict[str, Any]) -> dict[str, Any]:
     except ValueError as err:
         raise UserError(f"sysid-record.candidates: {err}") from None
     directions, speed = cfg["candidates"]["directions"], float(cfg["candidates"]["speed"])
+    noise = SensorNoise.from_config(cfg.get("ft_noise", {}))
     generator = torch.Generator().manual_seed(int(cfg["seed"]))
     report = {}
     for name, trials in cfg["sets"].items():
@@ -120,10 +194,8 @@ def record(cfg: dict[str, Any]) -> dict[str, Any]:
                 for b, t in enumerate(trials)
             ]
         )
-        meas, fmap, error = run_open_loop(env, starts, torch.stack(actions))
-        for channel, std in cfg.get("ft_noise", {}).items():
-            sl = keys.CHANNEL_GROUPS[channel]
-            meas[..., sl] += float(std) * torch.randn(meas[..., sl].shape, generator=generator)
+        simulated, fmap, error = run_open_loop(env, starts, torch.stack(actions))
+        meas = noise.apply(simulated, generator)  # the recording only (module doc)
         data = TensorDict(
             {
                 keys.MEASUREMENT: meas,
@@ -146,7 +218,8 @@ def record(cfg: dict[str, Any]) -> dict[str, Any]:
             "max_force_N": [round(float(f), 3) for f in force.amax(1)],
             "garment": dataclasses.asdict(config.garment),
             "env": cfg.get("env", {}),
-            "ft_noise": cfg.get("ft_noise", {}),
+            "velocity_noise_m_s": config.velocity_noise,
+            "ft_noise": dataclasses.asdict(noise),
         }
         (out / "record.json").write_text(json.dumps(report[name], indent=1))
     return report
@@ -167,4 +240,4 @@ def _start(env: DressingEnv, b: int, start: Any, generator: torch.Generator) -> 
     return position
 
 
-__all__ = ["record", "scripted_actions"]
+__all__ = ["SensorNoise", "record", "scripted_actions"]
