@@ -462,6 +462,95 @@ def test_an_interrupted_fit_resumes_where_it_stopped(tmp_path, quadratic):
         fit_module.run_sysid(other)
 
 
+# --- the held-out measure and the profiles, on a smooth synthetic loss -------------------------
+class SmoothReplayer(QuadraticReplayer):
+    """A noise floor and a smooth loss: ``FLOOR_LOSS + (friction - 0.6)^2 + WEAK *
+    ln(stretch / 1e4)^2`` (stretch barely matters), and replays that are the recording plus a
+    level ``FLOOR + |friction - 0.6|`` [N, N m] and a slip alternating +-``SLIP`` every step
+    (windows of an even length cancel it)."""
+
+    FLOOR_LOSS, WEAK, FLOOR, SLIP = 0.01, 1e-3, 0.02, 0.05
+
+    def score(self, garments, trials, weights):
+        f = torch.tensor([g.friction for g in garments], dtype=torch.float64)
+        s = torch.tensor([math.log(g.stretch_stiffness / 1e4) for g in garments])
+        recorded = trials[keys.MEASUREMENT]
+        t = recorded.shape[1]
+        level = self.FLOOR + (f - 0.6).abs().float()
+        slip = self.SLIP * torch.tensor([1.0, -1.0]).repeat(t // 2)
+        simulated = recorded.expand(len(garments), -1, -1, -1).clone()
+        simulated[..., 7:] += level[:, None, None, None] + slip[None, None, :, None]
+        errors = channel_errors(simulated, recorded)
+        return {
+            "loss": self.FLOOR_LOSS + (f - 0.6) ** 2 + self.WEAK * s**2,
+            **{f"{c}_rmse": e for c, e in errors.items()},
+            "diverged": torch.zeros(len(garments), dtype=torch.bool),
+            "simulated": simulated,
+        }
+
+
+def test_the_windowed_measure_scores_levels_against_the_noise_floor(
+    tmp_path, quadratic, monkeypatch
+):
+    # The truth's replays miss the recording by the floor (0.02) and the slip (+-0.05): per
+    # step sqrt(0.02^2 + 0.05^2), over 0.2 s windows the floor alone; a fit off by d in
+    # friction adds d to the level.
+    monkeypatch.setattr(fit_module, "Replayer", SmoothReplayer)
+    recipe = _small_recipe(tmp_path, quadratic, "run", 12) | {"heldout_window_s": 0.2}
+    report = fit_module.run_sysid(recipe)
+    truth, fitted = report["fit"]["truth"], report["fit"]["fitted"]
+    for c in ("force", "torque"):
+        assert truth[f"{c}_rmse"] == pytest.approx(math.hypot(0.02, 0.05), rel=1e-5)
+        assert truth[f"{c}_window_rmse"] == pytest.approx(0.02, rel=1e-5)
+    offset = abs(report["parameters"]["fitted"]["friction"] - 0.6)
+    assert fitted["force_window_rmse"] == pytest.approx(0.02 + offset, rel=1e-4)
+    ratio = report["recovery"]["window_rmse_ratio"]["force"]
+    assert ratio == pytest.approx((0.02 + offset) / 0.02, rel=1e-4)
+    assert report["recovery"]["rmse_ratio_set"] == "fit" and report["heldout_window_s"] == 0.2
+    # Only the parameter the loss pins down is required to be recovered.
+    assert report["recovery"]["required"] == ["friction"]
+    assert report["recovery"]["recovered"]["friction"] and report["recovery"]["met"]
+    assert (tmp_path / "run" / "profile.png").stat().st_size > 0
+    with pytest.raises(UserError, match="heldout_window_s 1.0 s is longer than the fit trials"):
+        fit_module.run_sysid(recipe | {"heldout_window_s": 1.0, "out_dir": str(tmp_path / "x")})
+
+
+def test_the_profile_of_a_quadratic_has_its_minimum_at_the_optimum_and_its_curvature(quadratic):
+    space = ParameterSpace.from_config(SPACE)
+    replayer = SmoothReplayer(DressingConfig(scenario="catch"))
+    trials = load_trials(quadratic)
+    optimum = space.to_unit({"friction": 0.6, "stretch_stiffness": 0.5})  # 1e4 of the 2e4
+    settings = {"points": 11, "move": 0.1, "rise": 0.25}
+    out = fit_module.profiles(space, optimum, 0.01, settings, replayer, trials, {"force": 1.0})
+    friction, stretch = out["friction"], out["stretch_stiffness"]
+    assert friction["values"][0] == pytest.approx(0.2) and friction["values"][-1] == 1.2
+    assert stretch["values"][5] == pytest.approx(1.0)  # a log scale: the geometric middle
+    losses = friction["loss"] + friction["moved_loss"]
+    assert min(losses) >= 0.01 and friction["optimum"] == pytest.approx(0.6)
+    nearest = friction["values"][int(np.argmin(friction["loss"]))]
+    assert nearest == pytest.approx(0.6)
+    # 0.01 + (v - 0.6)^2 in x = v / 0.6: d2/dx2 = 2 * 0.6^2; 1e-3 ln(x)^2: ~2e-3 (not quadratic).
+    assert friction["curvature"] == pytest.approx(2 * 0.36, rel=1e-6)
+    assert stretch["curvature"] == pytest.approx(2e-3, rel=0.02)
+    assert friction["rise"] == pytest.approx(0.36, rel=1e-6)
+    assert friction["identifiable"] and not stretch["identifiable"]
+    assert friction["interval"] == pytest.approx([0.6, 0.6])  # grid: steps of 0.1
+    # Stretch: the whole range where 1e-3 ln(v / 0.5)^2 stays under 25 % of the floor.
+    within = [v for v in stretch["values"] if 1e-3 * math.log(v / 0.5) ** 2 <= 0.0025]
+    assert stretch["interval"] == pytest.approx([0.2, max(within)]) and max(within) > 1.8
+
+
+def test_a_profile_with_a_second_minimum_or_a_bound_at_the_optimum():
+    grid = [(v, 0.01 + (v - 0.6) ** 2 * (v - 1.0) ** 2 * 100) for v in (0.2, 0.6, 1.0)]
+    moved = [(0.54, 0.02), (0.66, 0.02)]
+    second = fit_module.pinned(0.6, 0.01, grid, moved, move=0.1, rise=0.25)
+    assert second["rise"] == pytest.approx(1.0) and not second["identifiable"]  # 1.0 scores 0.01
+    assert second["interval"] == [0.6, 1.0]
+    at_bound = fit_module.pinned(1.2, 0.01, [(1.0, 0.05)], [(1.08, 0.02), (1.2, 0.01)], 0.1, 0.25)
+    assert at_bound["identifiable"] and at_bound["curvature"] is None
+    assert at_bound["rise"] == pytest.approx(1.0)  # the move inside the bounds only
+
+
 @pytest.mark.slow
 def test_sysid_recovers_friction_from_contact(tmp_path):
     """A small real budget: friction alone, hidden at 0.5, from two contact trials."""

@@ -11,6 +11,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.ticker as ticker  # noqa: E402
 import torch  # noqa: E402
 
 from hmpc import keys  # noqa: E402
@@ -112,9 +113,16 @@ def plot_profiles(
         if truth is not None:
             ax.axvline(truth[name], color="k", ls="--", lw=1, label="truth")
         ax.set_xscale(curve["scale"])
+        if curve["scale"] == "log":  # plain numbers: a factor 0.5 reads better than 5 x 10^-1
+            ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
+            ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
+            ax.xaxis.set_minor_formatter(ticker.NullFormatter())
         ax.set_yscale("log")
         ax.set_xlabel(name)
-        ax.set_title("pinned down" if curve["identifiable"] else "not pinned down", fontsize=9)
+        title = "pinned down" if curve["identifiable"] else "not pinned down"
+        if curve["rise"] is not None:
+            title += f", \u00b1{profile['move']:.0%} moves: +{curve['rise']:.0%} loss"
+        ax.set_title(title, fontsize=9)
     axes[0, 0].set_ylabel("fit loss")
     axes[0, 0].legend(fontsize=7)
     fig.tight_layout()
