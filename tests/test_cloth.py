@@ -125,8 +125,8 @@ def test_native_backend_matches_the_torch_reference(grasp_sweeps):
 
 def test_native_pads_match_the_torch_reference():
     """The grasp's pads (two stiffnesses in one batch) in both backends, while the gripper
-    jerks the garment to 3 m/s: the same steps to float32 rounding (~1e-5 m a step). (In contact with the rod the
-    rounding is amplified, as above, and more so with the pads' stiffer hold.)"""
+    jerks the garment to 3 m/s: the same steps to float32 rounding (~1e-5 m a step). (In
+    contact with the rod the rounding is amplified, as above, the more so with the pads.)"""
     cfg = SolverConfig(substeps=8)
     states = []
     for backend in ("native", "torch"):
