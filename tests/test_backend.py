@@ -19,8 +19,9 @@ from hmpc.eval.table1 import run_table1
 from hmpc.runtime.backend import RAY_EXTRA, Backend, in_processes
 
 ROOT = Path(__file__).parents[1]
-# Fields that hold wall times: the only ones that may differ between two runs of a chunk.
-WALL = {"wall_s", "wall_s_this_run", "chunk_wall_s_total"}
+# Fields that hold wall times: the only ones that may differ between two runs of a chunk; and
+# the checkout's commit, which moves when someone commits between the two runs of a test.
+WALL = {"wall_s", "wall_s_this_run", "chunk_wall_s_total", "git_revision"}
 
 
 @pytest.fixture(autouse=True)
@@ -112,7 +113,7 @@ def ray():
     """A local Ray of 2 CPUs shared by this module's tests (``Backend.run`` joins a running
     Ray and leaves it running), so that each test does not pay Ray's start (~8 s here)."""
     ray = pytest.importorskip("ray")
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False)
     ray.cloudpickle.register_pickle_by_value(worker_fns)  # tests/ is not on the workers' path
     yield ray
     ray.shutdown()
@@ -126,9 +127,12 @@ def process_collection(tmp_path_factory) -> Path:
     return out
 
 
-def test_ray_collection_is_the_process_collection(tmp_path, process_collection, capsys):
+def test_ray_collection_is_the_process_collection(
+    tmp_path, process_collection, capsys, monkeypatch
+):
     ray = pytest.importorskip("ray")
     assert not ray.is_initialized()  # this test starts and stops its own local Ray
+    monkeypatch.setenv("RAY_ADDRESS", "127.0.0.1:1")  # address null: never a cluster's
     collect(_collect_cfg(tmp_path, workers=2, backend="ray"))
     assert "ray backend: a local Ray started here (2 CPUs" in capsys.readouterr().err
     assert not ray.is_initialized()

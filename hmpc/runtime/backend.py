@@ -172,8 +172,9 @@ class Backend:
     ) -> Iterator[R]:
         ray = import_ray()
         started = not ray.is_initialized()
-        if started and self.address is None:
+        if started and self.address is None:  # "local": never a cluster found on this machine
             ray.init(
+                address="local",
                 num_cpus=self.workers * self.num_cpus_per_worker,
                 include_dashboard=False,
                 log_to_driver=False,
