@@ -87,6 +87,7 @@ def test_shipped_recipes_are_valid(monkeypatch):
     from hmpc.sysid.record import check_record_config
 
     check_record_config(load_recipe("recipes/sysid_record.yaml"))
+    check_record_config(load_recipe("recipes/sysid_record_noisy.yaml"))
 
 
 @pytest.mark.parametrize(
@@ -560,6 +561,9 @@ def test_sysid_recovers_friction_from_contact(tmp_path):
     rec["candidates"] = {"from": str(ROOT / "recipes" / "mpc.yaml")}
     rec["sets"] = {"fit": rec["sets"]["fit"][1:3]}
     rec["env"]["garment"] = {"friction": 0.5}
+    # the conditions this test was written for: light white F/T noise only
+    rec["ft_noise"] = {"force": 0.02, "torque": 0.002, "drift": {"force": 0.0, "torque": 0.0}}
+    rec["env"]["velocity_noise"] = 0.0
     record(rec)
     recipe = _recipe(
         tmp_path,

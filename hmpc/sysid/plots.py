@@ -121,7 +121,7 @@ def plot_profiles(
         ax.set_xlabel(name)
         title = "pinned down" if curve["identifiable"] else "not pinned down"
         if curve["rise"] is not None:
-            title += f", \u00b1{profile['move']:.0%} moves: +{curve['rise']:.0%} loss"
+            title += f", \u00b1{profile['move']:.0%} moves: {curve['rise']:+.0%} loss"
         ax.set_title(title, fontsize=9)
     axes[0, 0].set_ylabel("fit loss")
     axes[0, 0].legend(fontsize=7)
