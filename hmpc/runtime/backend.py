@@ -202,8 +202,9 @@ class Backend:
                 while pending:
                     done, pending = ray.wait(pending, num_returns=1)
                     yield ray.get(done[0])
-            except ray.exceptions.RayTaskError as err:
-                raise err.cause from None  # the job's own exception, as on the process backend
+            except ray.exceptions.RayTaskError as err:  # the job's own exception, as on the
+                cause = err.cause  # process backend (Ray's own when it could not pickle it)
+                raise (cause if isinstance(cause, BaseException) else err) from None
             except ray.exceptions.RayError as err:
                 raise RuntimeError(
                     f"a Ray worker died before its job ended ({type(err).__name__}); {kept}: "
