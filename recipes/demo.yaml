@@ -22,6 +22,8 @@ max_steps: 1500                # 15 s, as in table1.yaml: a shorter limit counts
                                # past the elbow as dressed before a later 10 N stop could end it
 batch_size: 40                 # one chunk per scenario
 workers: 2                     # one scenario per core
+backend: process               # process | ray (recipes/table1.yaml)
+ray: {from: recipes/table1.yaml}
 seed: 0
 out_dir: outputs/demo
 progress: true

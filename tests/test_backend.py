@@ -99,13 +99,13 @@ def test_backend_ray_without_ray_is_one_line_naming_the_extra(command, monkeypat
 
 
 def test_recipes_default_to_the_process_backend():
-    for name in ("collect", "collect_mpc", "collect_oracle", "table1"):
+    for name in ("collect", "collect_mpc", "collect_oracle", "table1", "demo"):
         recipe = load_recipe(f"recipes/{name}.yaml")
         backend = Backend.from_recipe(recipe, name)
         assert backend.kind == "process" and backend.threads == 1, name
         assert backend.address is None, name
-    # A recipe without the keys (recipes/demo.yaml) runs on the process backend.
-    assert Backend.from_recipe(load_recipe("recipes/demo.yaml")).kind == "process"
+    # A recipe written before the keys runs on the process backend.
+    assert Backend.from_recipe({"workers": 2}) == Backend("process", workers=2)
 
 
 @pytest.fixture(scope="module")
