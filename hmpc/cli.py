@@ -19,7 +19,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from hmpc.config import UserError, load_recipe, parse_overrides
+from hmpc.config import UserError, load_recipe, nest_overrides, parse_overrides
 
 
 @dataclass(frozen=True)
@@ -169,20 +169,6 @@ def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _nested(overrides: dict[str, object]) -> dict[str, object]:
-    """``{"garment.friction": 0.5}`` -> ``{"garment": {"friction": 0.5}}``."""
-    out: dict[str, object] = {}
-    for dotted, value in overrides.items():
-        *parents, leaf = dotted.split(".")
-        node = out
-        for part in parents:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise UserError(f"--set {dotted}: {part!r} is both a value and a section")
-        node[leaf] = value
-    return out
-
-
 def _check_scenarios(args: argparse.Namespace) -> None:
     from hmpc.eval.scenario_check import check_scenarios
 
@@ -198,7 +184,7 @@ def _check_scenarios(args: argparse.Namespace) -> None:
         tuple(args.scenarios),
         args.count,
         args.oracle_steps,
-        _nested(parse_overrides(args.set)),
+        nest_overrides(parse_overrides(args.set)),
         args.jitter_repeats,
     )
     _write_json(args.out, report)

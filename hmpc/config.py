@@ -101,6 +101,25 @@ def parse_overrides(items: list[str]) -> dict[str, Any]:
     return out
 
 
+def nest_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Dotted overrides as nested sections, for a config built from them (not a recipe).
+
+    Example:
+        >>> nest_overrides({"garment.friction": 0.5, "solver.substeps": 40})
+        {'garment': {'friction': 0.5}, 'solver': {'substeps': 40}}
+    """
+    out: dict[str, Any] = {}
+    for dotted, value in overrides.items():
+        *parents, leaf = dotted.split(".")
+        node = out
+        for part in parents:
+            node = node.setdefault(part, {})
+            if not isinstance(node, dict):
+                raise UserError(f"--set {dotted}: {part!r} is both a value and a section")
+        node[leaf] = value
+    return out
+
+
 def apply_overrides(
     recipe: dict[str, Any], overrides: Mapping[str, Any], where: str = "recipe"
 ) -> dict[str, Any]:

@@ -95,27 +95,36 @@ def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
     assert float(travel[-1] - travel[first]) <= 0.03
 
 
+def jerk_both_backends(
+    garments: list[GarmentConfig], cfg: SolverConfig, steps: int, colliders: Colliders
+) -> list[tuple[torch.Tensor, list]]:
+    """The native and the torch solver, each from the hanging garments, while the gripper
+    jerks them along +X at 3 m/s: (final positions, every step's result) per backend."""
+    states = []
+    for backend in ("native", "torch"):
+        solver, x = hanging(garments, dataclasses.replace(cfg, backend=backend))
+        v = torch.zeros_like(x)
+        grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(len(garments), 3)
+        fast = STEP.expand(len(garments), 3) * 30
+        outs = []
+        for _ in range(steps):
+            outs.append(
+                solver.step(x, v, grasp, grasp + fast, origin, origin + fast, colliders, DT)
+            )
+            grasp, origin = grasp + fast, origin + fast
+        states.append((x, outs))
+    return states
+
+
 @pytest.mark.parametrize("grasp_sweeps", [0, 2])
 def test_native_backend_matches_the_torch_reference(grasp_sweeps):
     """The C substep and the torch one take the same steps, in contact and under load (with
     the extra sweeps near the grasp too). They differ by float32 rounding (~1e-5 m after one
     step), which contact with the rod amplifies: up to ~2e-4 m after 12 steps of the
-    one-vertex pinch, whose opening swings more freely."""
+    one-vertex pinch, whose opening swings more freely. (3 m/s reaches the rod in a few steps.)"""
     cfg = SolverConfig(substeps=8, grasp_sweeps=grasp_sweeps)
-    states = []
-    for backend in ("native", "torch"):
-        c = dataclasses.replace(cfg, backend=backend)
-        solver, x = hanging([GarmentConfig(), GarmentConfig(friction=0.5)], c)
-        v = torch.zeros_like(x)
-        mesh = solver.mesh
-        grasp, origin = x[mesh.grasp].clone(), torch.zeros(2, 3)
-        fast = STEP.expand(2, 3) * 30  # 3 m/s: reaches the rod in a few steps
-        outs = []
-        for _ in range(12):
-            outs.append(solver.step(x, v, grasp, grasp + fast, origin, origin + fast, rod(2), DT))
-            grasp, origin = grasp + fast, origin + fast
-        states.append((x, outs))
-    (x_n, out_n), (x_t, out_t) = states
+    garments = [GarmentConfig(), GarmentConfig(friction=0.5)]
+    (x_n, out_n), (x_t, out_t) = jerk_both_backends(garments, cfg, 12, rod(2))
     assert (out_n[-1].contact_force.abs().sum() > 0).item(), "no contact: the test tests nothing"
     assert torch.allclose(x_n, x_t, atol=3e-4)
     for a, b in zip(out_n, out_t, strict=True):
@@ -124,24 +133,11 @@ def test_native_backend_matches_the_torch_reference(grasp_sweeps):
 
 
 def test_native_pads_match_the_torch_reference():
-    """The grasp's pads (two stiffnesses in one batch) in both backends, while the gripper
-    jerks the garment to 3 m/s: the same steps to float32 rounding (~1e-5 m a step). (In
-    contact with the rod the rounding is amplified, as above, the more so with the pads.)"""
-    cfg = SolverConfig(substeps=8)
-    states = []
-    for backend in ("native", "torch"):
-        c = dataclasses.replace(cfg, backend=backend)
-        garments = [GarmentConfig(grasp_pad_stiffness=k) for k in (300.0, 20.0)]
-        solver, x = hanging(garments, c)
-        v = torch.zeros_like(x)
-        grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(2, 3)
-        fast = STEP.expand(2, 3) * 30
-        outs = []
-        for _ in range(6):
-            outs.append(solver.step(x, v, grasp, grasp + fast, origin, origin + fast, far(2), DT))
-            grasp, origin = grasp + fast, origin + fast
-        states.append((x, outs))
-    (x_n, out_n), (x_t, out_t) = states
+    """The grasp's pads (two stiffnesses in one batch) in both backends, jerked in free air:
+    the same steps to float32 rounding (~1e-5 m a step). (In contact with the rod the rounding
+    is amplified, as above, the more so with the pads.)"""
+    garments = [GarmentConfig(grasp_pad_stiffness=k) for k in (300.0, 20.0)]
+    (x_n, out_n), (x_t, out_t) = jerk_both_backends(garments, SolverConfig(substeps=8), 6, far(2))
     assert torch.allclose(x_n, x_t, atol=1e-4)
     for a, b in zip(out_n, out_t, strict=True):
         assert torch.allclose(a.gripper_force, b.gripper_force, atol=1e-3, rtol=1e-3)

@@ -32,6 +32,18 @@ static inline void project(int B, float *a0, float *a1, float *a2, float *q0, fl
     }
 }
 
+/* Adds the force g on the gripper in env b, and its moment about the gripper's origin (r the
+ * lever from it), to react (6, B). */
+static inline void add_reaction(int B, int b, float g0, float g1, float g2, float r0, float r1,
+                                float r2, float *react) {
+    react[b] += g0;
+    react[B + b] += g1;
+    react[2 * B + b] += g2;
+    react[3 * B + b] += r1 * g2 - r2 * g1;
+    react[4 * B + b] += r2 * g0 - r0 * g2;
+    react[5 * B + b] += r0 * g1 - r1 * g0;
+}
+
 /* The same for a constraint with one pinned end p (sign -1: a, +1: q), which also adds
  * lambda * grad C at p, and its moment about origin, to react (6, B). */
 static void project_pinned(int B, float *a0, float *q0, const float *wa, const float *wq,
@@ -51,14 +63,8 @@ static void project_pinned(int B, float *a0, float *q0, const float *wa, const f
         q0[B + b] += wq[b] * s * d1;
         q0[2 * B + b] += wq[b] * s * d2;
         const float g0 = sign * s * d0, g1 = sign * s * d1, g2 = sign * s * d2;
-        const float r0 = p[b] - origin[b], r1 = p[B + b] - origin[B + b],
-                    r2 = p[2 * B + b] - origin[2 * B + b];
-        react[b] += g0;
-        react[B + b] += g1;
-        react[2 * B + b] += g2;
-        react[3 * B + b] += r1 * g2 - r2 * g1;
-        react[4 * B + b] += r2 * g0 - r0 * g2;
-        react[5 * B + b] += r0 * g1 - r1 * g0;
+        add_reaction(B, b, g0, g1, g2, p[b] - origin[b], p[B + b] - origin[B + b],
+                     p[2 * B + b] - origin[2 * B + b], react);
     }
 }
 
@@ -84,13 +90,8 @@ static void project_pads(int B, int S, const int *pads, const float *pad_inv_den
             x0[b] -= wp[b] * g0;
             x0[B + b] -= wp[b] * g1;
             x0[2 * B + b] -= wp[b] * g2;
-            const float r0 = p0 - origin[b], r1 = p1 - origin[B + b], r2 = p2 - origin[2 * B + b];
-            react[b] += g0;
-            react[B + b] += g1;
-            react[2 * B + b] += g2;
-            react[3 * B + b] += r1 * g2 - r2 * g1;
-            react[4 * B + b] += r2 * g0 - r0 * g2;
-            react[5 * B + b] += r0 * g1 - r1 * g0;
+            add_reaction(B, b, g0, g1, g2, p0 - origin[b], p1 - origin[B + b],
+                         p2 - origin[2 * B + b], react);
         }
     }
 }

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 
 from hmpc import keys
-from hmpc.config import UserError, parse_overrides
+from hmpc.config import UserError, nest_overrides, parse_overrides
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.envs.dressing.env import settled_sleeve
@@ -321,20 +321,6 @@ def plot(
     plt.close(fig)
 
 
-def _nested(overrides: dict[str, Any]) -> dict[str, Any]:
-    """``{"garment.friction": 0.5}`` -> ``{"garment": {"friction": 0.5}}``."""
-    out: dict[str, Any] = {}
-    for dotted, value in overrides.items():
-        *parents, leaf = dotted.split(".")
-        node = out
-        for part in parents:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise UserError(f"--set {dotted}: {part!r} is both a value and a section")
-        node[leaf] = value
-    return out
-
-
 def load_paths(file: str | Path) -> dict[str, GripperPath]:
     """The paths of an earlier comparison's ``comparison.json``, to replay them again (e.g.
     with another solver setting: the oracle would plan another path on other physics)."""
@@ -404,7 +390,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         recorded = load_paths(args.path_from) if args.path_from else None
-        env = _nested(parse_overrides(args.set))
+        env = nest_overrides(parse_overrides(args.set))
         config = scenario_config("catch", env, velocity_noise=0.0)
         arms = load_participants(args.participants, args.list)
         if not 0 <= args.participant < len(arms):
