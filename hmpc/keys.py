@@ -37,6 +37,10 @@ SAFETY_STOP = "safety_stop"  # (1,) bool: |F| at the gripper exceeded the limit
 SUCCESS = "success"  # (1,) bool: the scenario's success test holds
 ARM_CLEARANCE = "arm_clearance"  # (1,) m from the gripper's origin to the arm's surface
 ARM_NORMAL = "arm_normal"  # (3,) unit vector from the arm's nearest point to the gripper
+REACHED_ELBOW_X = "reached_elbow_x"  # (1,) bool: the gripper's X is at or past the elbow's
+OUT_OF_REACH = "out_of_reach"  # (1,) bool: the gripper left the workspace box
+GRIPPER_COLLISION = "gripper_collision"  # (1,) bool: the gripper itself touched the arm
+COMPLETE = "dressing_complete"  # (1,) bool: the arm in the sleeve up to the shoulder
 
 # --- learned-model state (hmpc.modules): recurrent states carried in the tensordict ---------
 # Each is (num_layers, hidden) per batch element. torchrl's LSTMModule reads them at the root
@@ -51,6 +55,8 @@ PREDICTED_MEASUREMENTS = "predicted_measurements"  # (20, 13): predictor G's out
 # --- action bounds (docs/contracts.md) -------------------------------------------------------
 MAX_SPEED = 0.25  # m/s, bound on each of vx, vy, vz
 MAX_YAW_STEP = 0.02  # rad per 10 ms env step, bound on |d_yaw|
+ACTION_LOW = (-MAX_SPEED, -MAX_SPEED, -MAX_SPEED, -MAX_YAW_STEP)  # the env's action spec
+ACTION_HIGH = (MAX_SPEED, MAX_SPEED, MAX_SPEED, MAX_YAW_STEP)
 
 # --- taxel groups of the force map (indices into FORCE_MAP, fist -> shoulder) ---------------
 TAXELS_FIST = slice(0, 9)

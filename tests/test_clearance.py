@@ -6,7 +6,8 @@ from mpc_fakes import KinematicModel, measurement_at, recipe
 
 from hmpc import keys
 from hmpc.envs import DressingConfig
-from hmpc.envs.dressing.env import GRIPPER_CLEARANCE, GRIPPER_COLLISION
+from hmpc.envs.dressing.env import GRIPPER_CLEARANCE
+from hmpc.keys import GRIPPER_COLLISION
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.policy import HapticMPCController, HapticMPCPolicy

@@ -442,7 +442,7 @@ def test_scripted_path_dresses_the_full_arm():
 
 
 def test_gripper_driven_into_the_arm_ends_the_trial():
-    from hmpc.envs.dressing.env import GRIPPER_COLLISION
+    from hmpc.keys import GRIPPER_COLLISION
 
     env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
 

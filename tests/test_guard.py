@@ -11,7 +11,8 @@ from tensordict.nn import TensorDictSequential
 from hmpc import keys
 from hmpc.data.guard import GUARDED, ExplorationGuard
 from hmpc.envs import DressingConfig
-from hmpc.envs.dressing.env import GRIPPER_CLEARANCE, GRIPPER_COLLISION
+from hmpc.envs.dressing.env import GRIPPER_CLEARANCE
+from hmpc.keys import GRIPPER_COLLISION
 from hmpc.mpc.scripted import StraightLinePolicy
 from hmpc.runtime.rollout import make_env, run_episodes
 

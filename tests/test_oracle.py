@@ -10,7 +10,7 @@ import yaml
 
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
-from hmpc.envs.dressing.env import GRIPPER_COLLISION
+from hmpc.keys import GRIPPER_COLLISION
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy

@@ -29,14 +29,16 @@ from hmpc.envs.dressing.scenarios import (
 )
 from hmpc.envs.dressing.scene import DressingScene
 from hmpc.envs.dressing.sensing import force_map, rim_piercing
+from hmpc.keys import (
+    ACTION_HIGH,
+    ACTION_LOW,
+    COMPLETE,
+    GRIPPER_COLLISION,
+    OUT_OF_REACH,
+    REACHED_ELBOW_X,
+)
 
-ACTION_LOW = (-0.25, -0.25, -0.25, -0.02)
-ACTION_HIGH = (0.25, 0.25, 0.25, 0.02)
-REACHED_ELBOW_X = "reached_elbow_x"
-OUT_OF_REACH = "out_of_reach"
-GRIPPER_COLLISION = "gripper_collision"  # the gripper itself touched the arm
 GRIPPER_CLEARANCE = 0.02  # m: the gripper's half height; closer to the skin is a collision
-COMPLETE = "dressing_complete"
 
 
 @dataclass(frozen=True)

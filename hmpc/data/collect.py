@@ -84,7 +84,7 @@ from hmpc.data.dataset import held_out_trials
 from hmpc.data.guard import GUARDED, ExplorationGuard
 from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
-from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy

@@ -41,7 +41,7 @@ from hmpc import keys
 from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
-from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
+from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
 from hmpc.mpc.oracle import OraclePolicy
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import run_row_groups

@@ -23,7 +23,7 @@ import torch
 
 from hmpc import keys
 from hmpc.config import UserError, check_keys
-from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import env_config, run_row_groups

@@ -35,7 +35,7 @@ from hmpc import keys
 from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import dressing
 from hmpc.envs.dressing.anthropometry import Anthropometry
-from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.oracle import OraclePolicy
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 from hmpc.mpc.scripted import StraightLinePolicy

@@ -24,7 +24,7 @@ from tensordict import TensorDict, TensorDictBase
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
-from hmpc.envs.dressing.env import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
