@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import functools
+import warnings
 from pathlib import Path
 
 import pytest
 import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
-from torchrl.envs import ParallelEnv
+from torchrl.envs import Compose, InitTracker, ParallelEnv, TensorDictPrimer, TransformedEnv
 
 from hmpc import keys
 from hmpc.config import load_recipe
@@ -80,6 +81,41 @@ def test_a_collector_runs_the_policy_and_keeps_its_state_between_batches():
     assert batches[1][keys.POLICY_STEP][:, 0, 0].tolist() == [3, 3]
     assert batches[0][keys.DECIDED][:, :, 0].tolist() == [[True, False, False]] * 2
     assert policy.env.action_spec.is_in(batches[0][keys.ACTION][:, 0])
+
+
+def _primers(env) -> list[TensorDictPrimer]:
+    transforms = env.transform if isinstance(env.transform, Compose) else [env.transform]
+    return [t for t in transforms if isinstance(t, TensorDictPrimer)]
+
+
+@pytest.mark.parametrize("declared", [True, False], ids=["make_env", "bare_env"])
+def test_a_collector_registers_the_policys_one_primer_without_a_warning(declared):
+    # torchrl's collectors append the transforms a policy needs (auto_register_policy_transforms;
+    # the default from torchrl 0.16) and warn until then when the env lacks them. The policy's
+    # primer is its whole state, F and G's LSTM states under model_state included: the
+    # collector takes it, not the LSTMModules' own, and adds nothing the env already has.
+    policy = _policy()
+    if declared:
+        env = make_env(CONFIG, policy, batch_size=2, seed=0)
+    else:
+        env = TransformedEnv(DressingEnv(CONFIG, batch_size=2, seed=0))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        collector = Collector(
+            env, policy, frames_per_batch=4, total_frames=4, auto_register_policy_transforms=True
+        )
+        batch = next(iter(collector)).clone()
+        used = collector.env
+        if declared:  # torchrl 0.15's default (None) finds nothing missing either
+            Collector(env, policy, frames_per_batch=4, total_frames=4).shutdown()
+    collector.shutdown()
+    assert not [w for w in caught if "missing transforms required" in str(w.message)]
+    (primer,) = _primers(used)
+    assert set(primer.primers.keys(True, True)) == set(policy.state_spec().keys(True, True))
+    trackers = [t for t in used.transform if isinstance(t, InitTracker)]
+    assert len(trackers) == 1
+    assert keys.ESTIMATOR_H not in batch.keys()  # no LSTMModule primer at the root
+    assert batch[keys.DECIDED][:, 0, 0].tolist() == [True, True]
 
 
 def test_a_partial_reset_resets_only_that_envs_state():

@@ -146,7 +146,14 @@ class DecisionPolicy(TensorDictModuleBase):
         safety: the monitor; ``None`` for policies that run unguarded (data collection).
         replan_every: ``tau_p``, env steps between decisions.
         **parts: attributes a subclass's :meth:`state_spec` needs (e.g. its planner).
+
+    Its :meth:`make_tensordict_primer` is the whole state it needs from the env: torchrl's
+    collectors (``auto_register_policy_transforms``) take that one primer and do not walk into
+    the submodules, whose ``LSTMModule`` primers (F and G's ``h, c`` at the root) would declare
+    entries the policy keeps under ``model_state`` instead.
     """
+
+    _owns_tensordict_primers = True  # torchrl: this module's primer covers its children's state
 
     def __init__(
         self, safety: SafetyMonitor | None, replan_every: int = STEPS_PER_DECISION, **parts

@@ -140,8 +140,11 @@ class RowGroups(TensorDictModuleBase):
     The state entries of every policy are kept for every env (a union of their specs); each
     policy reads and writes only its rows. An entry whose last dim differs between policies
     (``candidate_cost``: 28 costs for the fixed set, 1 for CEM) is kept at the largest size;
-    each policy sees its own size, and the rest is NaN.
+    each policy sees its own size, and the rest is NaN. Its one primer holds that union, so
+    torchrl's collectors do not walk into the policies for theirs.
     """
+
+    _owns_tensordict_primers = True  # torchrl: this module's primer covers its children's state
 
     def __init__(self, policies: Sequence[TensorDictModuleBase], rows: int) -> None:
         super().__init__()
