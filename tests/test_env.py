@@ -190,7 +190,8 @@ def test_full_arm_straight_strain_max_under_10_percent_up_to_the_stop(full_arm_s
 def test_the_grasp_sweeps_relieve_the_seam_at_the_pinch(full_arm_straight):
     """Where the whole load funnels into the pinch one sweep per substep leaves the largest
     residual; the default's two extra sweeps there (SolverConfig.grasp_sweeps) take the elbow
-    pull's most stretched edge from ~7.4 % to ~4.5 % (docs/results.md, thirteenth session)."""
+    pull's most stretched edge from ~7.4 % to ~4.5 % (docs/log/results-2026-12.md, thirteenth
+    session)."""
     base = DressingConfig(scenario="full_arm", velocity_noise=0.0)
     assert base.solver.grasp_sweeps == 2
     one_sweep = dataclasses.replace(base, solver=dataclasses.replace(base.solver, grasp_sweeps=0))
