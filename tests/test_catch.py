@@ -20,6 +20,9 @@ def test_the_straight_pull_hooks_every_fist():
         assert row["stopped_at_10N"] and row["hooked_on_the_fist"], row
         assert not row["sim_error"]
         assert row["from_elbow_x"] < 0  # stopped before the elbow's X: caught, not dressed
+        # The slack the hook takes up before it loads (docs/catch_design.md): measured from
+        # the garment's first touch of the fist, and longer than the rise from 1 to 10 N.
+        assert row["touch_to_1N_cm"] > row["rise_1_to_10N_cm"] > 0
 
 
 @pytest.fixture(scope="module")

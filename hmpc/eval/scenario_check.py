@@ -9,8 +9,9 @@ The paper's straight line (0.1 m/s along the forearm) is caught in both evaluati
   load.
 
 One batched env runs every participant at once. Also reported per participant: the gripper
-travel while |F| rises from 1 N to 10 N, and the edge strain (p99 and max over the edges, the
-largest of each over every step up to the stop).
+travel from the garment's first touch of the arm to |F| = 1 N (the slack a catch takes up before
+it loads; a 0.2 s horizon sees 2 cm ahead) and while |F| rises from 1 N to 10 N, and the edge
+strain (p99 and max over the edges, the largest of each over every step up to the stop).
 
 With ``--oracle``, the oracle (the paper's cost and candidates scored on the true simulator,
 :mod:`hmpc.mpc.oracle`) runs each scenario for every participant at each horizon: a catch that
@@ -50,6 +51,7 @@ SPEED = 0.1  # m/s, the paper's straight line
 CATCH_MARGIN = 0.05  # m past the fist's X by which the catch must have stopped the gripper
 ELBOW_WINDOW = 0.15  # m around the elbow's X where the full-arm stop must fire
 JITTER = 0.01  # m, Table I's fist jitter per axis
+TOUCH = 0.1  # N on the arm's taxels: the garment touches the arm
 
 
 def scenario_config(
@@ -84,6 +86,7 @@ def straight_pulls(
     start_z = td[keys.MEASUREMENT][:, 2].clone()
     done = torch.zeros(B, dtype=torch.bool)
     travel_1n = torch.full((B,), float("nan"))
+    travel_touch = torch.full((B,), float("nan"))  # the garment first presses on the arm
     final: dict[str, torch.Tensor] = {}
     strain = torch.zeros(B, 2)
     for _ in range(max_steps):
@@ -94,6 +97,8 @@ def straight_pulls(
         travel = meas[:, 0] - start_x
         live = ~done
         travel_1n = torch.where(live & travel_1n.isnan() & (force > 1.0), travel, travel_1n)
+        touch = nxt[keys.PART_FORCE].sum(-1) > TOUCH
+        travel_touch = torch.where(live & travel_touch.isnan() & touch, travel, travel_touch)
         now_strain = env.edge_strain_p99_max()
         strain = torch.where(live[:, None], torch.maximum(strain, now_strain), strain)
         now = {
@@ -130,6 +135,7 @@ def straight_pulls(
                 "past_fist_x": round(x - fist_x, 4),
                 "from_elbow_x": round(x - elbow_x, 4),
                 "rise_1_to_10N_cm": round(100 * float(final["travel"][b] - travel_1n[b]), 2),
+                "touch_to_1N_cm": round(100 * float(travel_1n[b] - travel_touch[b]), 2),
                 "strain_p99_up_to_stop": round(float(strain[b, 0]), 4),
                 "strain_max_up_to_stop": round(float(strain[b, 1]), 4),
                 "fist_force": round(float(final["fist"][b]), 3),
