@@ -83,7 +83,7 @@ def test_hooked_on_a_rod_the_fabric_barely_stretches(rod_pull):
 @pytest.mark.xfail(
     strict=True,
     reason="issue 10's target, not met: 1 -> 10 N takes 9.0 cm; the opening turns and folds "
-    "about the grasp before the fabric to the rod is taut (docs/results.md, Physics)",
+    "about the grasp before the fabric to the rod is taut (docs/log/results-2026-12.md, Physics)",
 )
 def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
     """A near-inextensible hook: once the garment pulls the grasp with 1 N (its weight is

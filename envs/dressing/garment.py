@@ -97,12 +97,13 @@ class GarmentConfig:
     hem_bend_stiffness: float = 1.0e4  # N/m: the stitched seam keeps the armhole round
     # Coulomb coefficient against skin, measured 0.4-0.65. The top of the range: chosen on the
     # validation participants, where 0.5 let the hooked seam slide up and over the fist in
-    # every catch and 0.65 holds it (docs/results.md).
+    # every catch and 0.65 holds it (docs/log/results-2026-12.md).
     friction: float = 0.65
     damping: float = 1.0  # 1/s, air drag
     # One pinched seam vertex (2.9 cm of seam), as near a PR2 fingertip as the mesh allows; with
     # the grasp's springs converged (SolverConfig.grasp_sweeps) a wider arc holds the opening so
-    # stiffly that the hooked seam rides up over the fist (docs/results.md, thirteenth session).
+    # stiffly that the hooked seam rides up over the fist (docs/log/results-2026-12.md,
+    # thirteenth session).
     grasp_half_width: int = 0
     # N/m: the fingertip pads around the pinch (module doc) hold each fabric vertex next to a
     # pinched one at its place in the gripper by a spring this stiff; 0: a bare pinch that the

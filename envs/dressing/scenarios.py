@@ -39,7 +39,8 @@ START_GAP = 0.15  # m between the fist's front and the opening
 # m between the fist's bottom and the bottom seam at the full_arm start. The paper holds its
 # gown's opening 10 cm above the fist's top; ours hangs 0.19 m, so that rule put the bottom seam
 # 2-3 cm below the fist's centre and a straight pull caught the fist in 12 of 40 validation
-# trials (+-1 cm fist jitter): a catch scenario inside the full-arm one (docs/results.md).
+# trials (+-1 cm fist jitter): a catch scenario inside the full-arm one
+# (docs/log/results-2026-12.md).
 FULL_ARM_SEAM_BELOW_FIST = 0.015
 # (low, high) offset of the random start from the fist's front: above the arm (the opening hangs
 # ~0.18 m below the gripper), so that starts range from passing under the fist to missing over it.

@@ -3,10 +3,10 @@
 The paper's J only looks at the garment's forces, so nothing in it keeps a rigid gripper that
 a learned model steers toward lower predicted force off the arm, where the garment goes slack
 (in ``hmpc table1`` with J alone, 8 of 20 learned-MPC trials at 0.2 s on ``full_arm`` ended
-with the gripper on the forearm; docs/results.md). :class:`ClearanceConstraint` does, from the
-env's ``arm_clearance`` (distance from the gripper's origin to the skin) and ``arm_normal``
-(the unit outward normal there), i.e. the arm's pose, which the robot knows from calibration
-as the paper's start positions do. It knows nothing about the garment.
+with the gripper on the forearm; docs/log/results-2026-12.md). :class:`ClearanceConstraint`
+does, from the env's ``arm_clearance`` (distance from the gripper's origin to the skin) and
+``arm_normal`` (the unit outward normal there), i.e. the arm's pose, which the robot knows from
+calibration as the paper's start positions do. It knows nothing about the garment.
 
 The clearance after holding a velocity ``v`` for ``t`` seconds is predicted to first order,
 ``c + t v . n``; outside a convex capsule the distance grows at least that fast, so the
