@@ -45,6 +45,7 @@ from hmpc.envs.dressing.garment import (
     GarmentConfig,
     SleeveMesh,
     build_sleeve,
+    grid_neighbourhood,
     spring_stiffness,
 )
 
@@ -161,20 +162,6 @@ def _colours(R: int, n: int) -> list[tuple[int, int, torch.Tensor]]:
     return out
 
 
-def _grasp_neighbourhood(pinned: torch.Tensor, reach: int) -> torch.Tensor:
-    """(R, n) grid vertices within ``reach`` rows and columns (columns wrap) of a pinned one."""
-    near = pinned.clone()
-    for dr in range(-reach, reach + 1):
-        for dj in range(-reach, reach + 1):
-            shifted = pinned.roll(dj, 1)
-            if dr > 0:
-                shifted = torch.cat([shifted.new_zeros(dr, shifted.shape[1]), shifted[:-dr]])
-            elif dr < 0:
-                shifted = torch.cat([shifted[-dr:], shifted.new_zeros(-dr, shifted.shape[1])])
-            near |= shifted
-    return near
-
-
 def _torch_substep(
     solver: ClothSolver,
     x: torch.Tensor,
@@ -285,7 +272,7 @@ class ClothSolver:
         self._free = (~pinned).float().to(self.device)  # (V,)
         self._free_mask = (~self._pinned)[:, None, None]  # (V, 1, 1) bool
         starts = torch.cumsum(torch.tensor([0] + [(R - dr) * n for _, dr, _ in SPRING_GRID]), 0)
-        near = _grasp_neighbourhood(pinned.reshape(R, n), cfg.grasp_reach).flatten()
+        near = grid_neighbourhood(pinned.reshape(R, n), cfg.grasp_reach).flatten()
         self._sweep, table = [], []
         # The full sweep, then `grasp_sweeps` more over the colours' springs near the grasp
         # (each colour still shares no vertex, so both backends keep Gauss-Seidel's order).
@@ -341,7 +328,7 @@ class ClothSolver:
         self._pad_stiffness = torch.tensor(
             [g.grasp_pad_stiffness for g in garments], dtype=torch.float32, device=dev
         )  # (B,) N/m
-        self._inv_denom: tuple[float, torch.Tensor] | None = None
+        self._inv_denom: tuple[float, torch.Tensor, torch.Tensor] | None = None
         self.total_mass = mass.sum(0)
 
     def _inverse_denominator(self, h: float) -> tuple[torch.Tensor, torch.Tensor]:

@@ -18,10 +18,11 @@ Geometry (metres, in the gripper's frame with the armhole's top at the origin):
   fingertip's pinch: the opening hangs from it and faces the fist.
 - The **pads** around the pinch (``grasp_pad_stiffness``): a PR2's fingertips clamp a fold of
   fabric between two pads ~2 cm across, and its arm is compliant, so the opening neither pivots
-  freely about the pinch nor is held rigidly. Every vertex one grid step (2.9 cm, rows or
-  columns) from a pinched one is held at its rest place in the gripper by a zero-length spring
-  of that stiffness: a finite compliance in position and in orientation, whose pull the gripper
-  feels. They are the last entries of ``SleeveMesh.grasp`` (after the ``n_pinned`` pinned ones).
+  freely about the pinch nor is held rigidly. Every vertex one grid step (a row or a column:
+  2.1 cm along the sleeve to 5.5 cm on the strip's edge) from a pinched one is held at its rest
+  place in the gripper by a zero-length spring of that stiffness: a finite compliance in
+  position and in orientation, whose pull the gripper feels. They are the last entries of
+  ``SleeveMesh.grasp`` (after the ``n_pinned`` pinned ones).
 
 Material (SI units; woven cotton/poly gown fabric, 120 g/m^2):
 
@@ -193,6 +194,20 @@ def spring_stiffness(mesh: SleeveMesh, cfg: GarmentConfig) -> torch.Tensor:
     return per_area[mesh.family] * mesh.area / mesh.rest**2 + constant[mesh.family]
 
 
+def grid_neighbourhood(mask: torch.Tensor, reach: int) -> torch.Tensor:
+    """(R, n) grid positions within ``reach`` rows and columns (columns wrap) of a True one."""
+    near = mask.clone()
+    for dr in range(-reach, reach + 1):
+        for dj in range(-reach, reach + 1):
+            shifted = mask.roll(dj, 1)
+            if dr > 0:
+                shifted = torch.cat([shifted.new_zeros(dr, shifted.shape[1]), shifted[:-dr]])
+            elif dr < 0:
+                shifted = torch.cat([shifted[-dr:], shifted.new_zeros(-dr, shifted.shape[1])])
+            near |= shifted
+    return near
+
+
 def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
     """Builds the gown mesh (sleeve, seam, strip) and its springs (float64 on CPU)."""
     na, nr, ns = cfg.n_around, cfg.n_rings, cfg.strip_rings
@@ -270,12 +285,7 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
     grasp += [vid(row, inner) for row in range(seam_row)]
     # The pads: every vertex within one row and column (columns wrap) of a pinched one.
     pinned = torch.isin(grid, torch.cat(grasp))
-    near = pinned.clone()
-    for dr in (-1, 0, 1):
-        dst, src = slice(max(dr, 0), R + min(dr, 0)), slice(max(-dr, 0), R + min(-dr, 0))
-        for dj in (-1, 0, 1):
-            near[dst] |= pinned[src].roll(dj, 1)
-    pads = grid[near & ~pinned]
+    pads = grid[grid_neighbourhood(pinned, 1) & ~pinned]
     return SleeveMesh(
         rest_positions=pos,
         mass=mass,
