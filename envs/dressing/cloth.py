@@ -197,12 +197,13 @@ def _torch_substep(
         ).sum(0)
         x = x.index_add(0, a, -wa * sd).index_add(0, q, wq * sd)
     # The pads: zero-length springs from their targets (cloth_kernels.c's project_pads).
-    pads = solver._pads
-    g = pad_inv_denom * (x[pads] - target[pads])  # (S, 3, B); pad_inv_denom (S, 1, B)
-    react[:3] += g.sum(0)
-    r = (target[pads] - origin).unbind(1)
-    react[3:] += torch.stack(_cross(r, g.unbind(1)), 1).sum(0)
-    x = x.index_add(0, pads, -w[pads] * g)
+    if solver._n_pads:
+        pads = solver._pads
+        g = pad_inv_denom * (x[pads] - target[pads])  # (S, 3, B); pad_inv_denom (S, 1, B)
+        react[:3] += g.sum(0)
+        r = (target[pads] - origin).unbind(1)
+        react[3:] += torch.stack(_cross(r, g.unbind(1)), 1).sum(0)
+        x = x.index_add(0, pads, -w[pads] * g)
     # Collision with Coulomb friction against the static arm.
     xs = x.unbind(1)
     sdf, normal = _capsule_sdf(xs, capsules[0:3], capsules[3:6], capsules[6])
@@ -328,6 +329,8 @@ class ClothSolver:
         self._pad_stiffness = torch.tensor(
             [g.grasp_pad_stiffness for g in garments], dtype=torch.float32, device=dev
         )  # (B,) N/m
+        # Without pads in any env the substep skips their pass (it would add only zeros).
+        self._n_pads = len(self._pads) if bool((self._pad_stiffness > 0).any()) else 0
         self._inv_denom: tuple[float, torch.Tensor, torch.Tensor] | None = None
         self.total_mass = mass.sum(0)
 
@@ -396,7 +399,7 @@ class ClothSolver:
             inv_denom, pad_inv_denom = self._inverse_denominator(h)
             lib.xpbd_step(
                 V, B, len(self._table), ptr(self._table), ptr(inv_denom),
-                ptr(self._rest), ptr(self._w), ptr(self._free), len(self._pads),
+                ptr(self._rest), ptr(self._w), ptr(self._free), self._n_pads,
                 ptr(self._pads_native), ptr(pad_inv_denom), ptr(grasp0), ptr(grasp1),
                 ptr(origin0), ptr(origin1), n, h, cfg.gravity * h, ptr(decay),
                 ptr(self.friction), cfg.contact_thickness, capsules.shape[1], ptr(capsules),

@@ -25,8 +25,8 @@ hardly with 0.01 s (6.25 %).
 
 ``--set`` overrides the simulator (`hmpc.envs.DressingConfig` keys, as a recipe's ``env:``
 section; ``participant.*`` keys apply to every listed arm), so that one command checks a
-candidate garment, grasp or fist; ``--jitter-repeats N`` adds
-N straight pulls per participant with Table I's fist jitter (+-1 cm per axis).
+candidate garment, grasp or fist; ``--jitter-repeats N`` adds N straight pulls per participant
+with Table I's fist jitter (+-1 cm per axis).
 """
 
 from __future__ import annotations
@@ -76,9 +76,9 @@ def straight_pulls(
     """Pulls along +X from ``scenario``'s start for every participant (of the simulator ``env``
     overrides, the fist moved by +-``jitter`` per axis at the reset); one row each."""
     cfg = scenario_config(scenario, env, velocity_noise=0.0, pose_jitter=jitter)
-    env = DressingEnv(cfg, batch_size=len(participants), seed=seed)
-    env.set_participants(participants)
-    td = env.reset()
+    sim = DressingEnv(cfg, batch_size=len(participants), seed=seed)
+    sim.set_participants(participants)
+    td = sim.reset()
     B = len(participants)
     action = torch.zeros(B, keys.ACTION_DIM)
     action[:, 0] = SPEED
@@ -91,7 +91,7 @@ def straight_pulls(
     strain = torch.zeros(B, 2)
     for _ in range(max_steps):
         td[keys.ACTION] = action
-        nxt = env.step(td)["next"]
+        nxt = sim.step(td)["next"]
         meas = nxt[keys.MEASUREMENT]
         force = torch.linalg.vector_norm(meas[:, keys.FORCE], dim=-1)
         travel = meas[:, 0] - start_x
@@ -99,7 +99,7 @@ def straight_pulls(
         travel_1n = torch.where(live & travel_1n.isnan() & (force > 1.0), travel, travel_1n)
         touch = nxt[keys.PART_FORCE].sum(-1) > TOUCH
         travel_touch = torch.where(live & travel_touch.isnan() & touch, travel, travel_touch)
-        now_strain = env.edge_strain_p99_max()
+        now_strain = sim.edge_strain_p99_max()
         strain = torch.where(live[:, None], torch.maximum(strain, now_strain), strain)
         now = {
             "x": meas[:, 0],
@@ -117,7 +117,7 @@ def straight_pulls(
             break
         td = nxt
     rows = []
-    for b, arm in enumerate(env.participants):  # as the trials had them (jittered fists)
+    for b, arm in enumerate(sim.participants):  # as the trials had them (jittered fists)
         fist_x, elbow_x = float(arm.fist_center[0]), float(arm.joints()["elbow"][0])
         x, stop = float(final["x"][b]), bool(final["stop"][b])
         hooked = stop and final["fist"][b] > final["arm"][b]
@@ -166,7 +166,7 @@ def oracle_trials(
         scenario_config(scenario, env),
         participants,
         horizons,
-        lambda h, env, envs: OraclePolicy.from_recipe(mpc, env, envs, horizon_steps=h),
+        lambda h, sim, envs: OraclePolicy.from_recipe(mpc, sim, envs, horizon_steps=h),
         max_steps,
         flags,
         seed=0,
