@@ -51,9 +51,14 @@ def _add_set(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
 
 
-def _recipe(args: argparse.Namespace) -> dict:
-    """The command's recipe with its ``--set`` overrides."""
-    return load_recipe(args.recipe, parse_overrides(args.set))
+def _given(args: argparse.Namespace, flags: tuple[str, ...]) -> dict:
+    """The ``flags`` given on the command line, by name: each sets the recipe key of its name."""
+    return {name: getattr(args, name) for name in flags if getattr(args, name) is not None}
+
+
+def _recipe(args: argparse.Namespace, flags: tuple[str, ...] = ()) -> dict:
+    """The command's recipe with the ``flags`` given and its ``--set`` overrides."""
+    return load_recipe(args.recipe, {**_given(args, flags), **parse_overrides(args.set)})
 
 
 def _write_json(path: str, report: dict) -> None:
@@ -205,30 +210,27 @@ def _check_scenarios(args: argparse.Namespace) -> None:
     print(f"rows: {args.out}")
 
 
+_RENDER_FLAGS = ("scenario", "controller", "horizon_steps", "participant", "out_dir")
+
+
 def _render_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("recipe", nargs="?", default="recipes/render.yaml")
     parser.add_argument("--scenario", help="full_arm | catch")
-    parser.add_argument("--controller", choices=("straight", "mpc", "oracle"))
-    parser.add_argument("--horizon", type=int, help="env steps (20: 0.2 s) for mpc and oracle")
+    parser.add_argument(
+        "--controller", help="straight_line | mpc | cem | mppi | oracle (hmpc/mpc/controllers.py)"
+    )
+    parser.add_argument(
+        "--horizon", dest="horizon_steps", type=int, help="env steps (20: 0.2 s) of a planner"
+    )
     parser.add_argument("--participant", type=int, help="index into the evaluation participants")
-    parser.add_argument("--out", help="output folder")
+    parser.add_argument("--out", dest="out_dir", help="output folder")
     _add_set(parser)
 
 
 def _render(args: argparse.Namespace) -> None:
     from hmpc.eval.render import render_from_recipe
 
-    flags = {
-        "scenario": args.scenario,
-        "controller": args.controller,
-        "horizon_steps": args.horizon,
-        "participant": args.participant,
-        "out_dir": args.out,
-    }
-    overrides = {k: v for k, v in flags.items() if v is not None}
-    for path in render_from_recipe(
-        load_recipe(args.recipe, {**overrides, **parse_overrides(args.set)})
-    ):
+    for path in render_from_recipe(_recipe(args, _RENDER_FLAGS)):
         print(path)
 
 

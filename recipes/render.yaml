@@ -2,13 +2,13 @@
 # The command's flags (--scenario, --controller, --horizon, --participant, --out) set the keys
 # of the same names; --set KEY=VALUE any other.
 mpc: recipes/mpc.yaml          # cost, candidates, planner, safety monitor, straight line
-checkpoints:                   # F and G for --controller mpc
+checkpoints:                   # F and G for the learned controllers (mpc, cem, mppi)
   estimator: checkpoints/estimator.pt
   predictor: checkpoints/predictor.pt
 participants: recipes/participants.yaml   # --participant N: the N-th of its evaluation list
 scenario: full_arm             # full_arm | catch
-controller: straight           # straight | mpc | oracle
-horizon_steps: 20              # env steps (0.2 s) for mpc and oracle
+controller: straight_line      # straight_line | mpc | cem | mppi | oracle (hmpc/mpc/controllers.py)
+horizon_steps: 20              # env steps (0.2 s) of a planner (not the straight line)
 participant: null              # null: the default arm
 max_steps: 1500                # 15 s
 seed: 0

@@ -35,6 +35,6 @@ progress: true
 env: {}                        # hmpc.envs.DressingConfig overrides (not scenario / jitter)
 render:                        # after the table: one trial per scenario in 3D (PNG + GIF in
   recipe: recipes/render.yaml  # out_dir/render/, `hmpc render`); null: no pictures
-  controller: mpc              # straight | mpc | oracle
+  controller: mpc              # a controller kind, as in recipes/render.yaml
   horizon_steps: 20
   participant: 0               # index into the evaluation list

@@ -15,13 +15,14 @@ from tensordict import TensorDict
 
 from hmpc import keys
 from hmpc.config import UserError, load_recipe
-from hmpc.data.collect import ExploringPlanner, check_collect_config, collect, mpc_driver
+from hmpc.data.collect import check_collect_config, collect, driver_policy
 from hmpc.data.dataset import dataset_fingerprint, held_out_trials, load_dataset, split_trials
-from hmpc.envs import DressingEnv
+from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.eval.select import select_models
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.cost import HapticCost
+from hmpc.mpc.exploration import Exploration, ExploringPlanner
 from hmpc.mpc.model_env import HapticModelEnv
 from hmpc.mpc.oracle import OraclePlanner
 from hmpc.mpc.planner import FixedSetPlanner
@@ -72,14 +73,16 @@ def test_greedy_mpc_collection_executes_the_controllers_choice(mpc_cfg):
 
 def test_the_mpc_driver_is_the_evaluated_controller_with_its_constraints(mpc_cfg, tmp_path):
     # DAgger's data must come from the states the evaluated controller visits: the same
-    # clearance constraint and stop avoidance as HapticMPCPolicy.from_recipe.
-    env = mpc_driver(mpc_cfg, torch.Generator()).env
+    # clearance constraint and stop avoidance as the evaluated controller, no safety monitor.
+    sim = DressingEnv(DressingConfig(scenario="full_arm"), batch_size=1)
+    driver = driver_policy(mpc_cfg, sim, torch.Generator())
     recipe = mpc_recipe(mpc_cfg["mpc"])
-    assert env.clearance.min_distance == recipe["clearance"]["min_distance"]
-    assert env.stop_avoidance.margin == recipe["stop_avoidance"]["margin"]
+    assert driver.safety is None and driver.env.horizon_steps == mpc_cfg["horizon_steps"]
+    assert driver.env.clearance.min_distance == recipe["clearance"]["min_distance"]
+    assert driver.env.stop_avoidance.margin == recipe["stop_avoidance"]["margin"]
     off = tmp_path / "mpc_off.yaml"
     off.write_text(yaml.safe_dump({**recipe, "clearance": None, "stop_avoidance": None}))
-    env = mpc_driver({**mpc_cfg, "mpc": str(off)}, torch.Generator()).env
+    env = driver_policy({**mpc_cfg, "mpc": str(off)}, sim, torch.Generator()).env
     assert env.clearance is None and env.stop_avoidance is None
 
 
@@ -174,10 +177,10 @@ def test_exploring_planner_without_exploration_is_the_fixed_set_planner(monkeypa
     td[keys.MEASUREMENT] = torch.randn(4, keys.MEAS_DIM)
     with torch.no_grad():
         greedy = FixedSetPlanner(env, candidates).plan(td.clone())
-        same = ExploringPlanner(env, candidates, 0.0, 0.0, torch.Generator()).plan(td.clone())
+        same = ExploringPlanner(env, candidates, Exploration(0.0, 0.0)).plan(td.clone())
     assert torch.equal(same.index, greedy.index) and torch.equal(same.action, greedy.action)
     with pytest.raises(UserError, match="epsilon"):
-        ExploringPlanner(env, candidates, 1.5, 0.0, torch.Generator())
+        Exploration(1.5, 0.0)
 
 
 def test_collection_refuses_fixed_arms_and_bad_keys(mpc_cfg):

@@ -155,12 +155,12 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys, mon
         "rows": {"mpc": [1, 20], "oracle": [1], "cem": [5], "mppi": [], "straight_line": True},
         "batch_size": 2,
     }
-    straight = {"recipe": "recipes/render.yaml", "controller": "straight", "horizon_steps": 20}
+    straight = {"recipe": "recipes/render.yaml", "controller": "straight_line", "horizon_steps": 20}
     render = {**straight, "participant": 0}
     report = run_table1(_recipe(tmp_path, **overrides, render=render))
     pictures = {p.name for p in (tmp_path / "render").iterdir()}
-    assert "catch_straight_p0.gif" in pictures
-    assert any(name.startswith("catch_straight_p0_t") for name in pictures)  # PNG key frames
+    assert "catch_straight_line_p0.gif" in pictures
+    assert any(name.startswith("catch_straight_line_p0_t") for name in pictures)  # key frames
     names = [r["controller"] for r in report["summary"]]
     assert names == ["MPC 0.01 s", "MPC 0.20 s", "oracle 0.01 s", "CEM 0.05 s", "straight line"]
     assert report["chunks"] == report["chunks_run"] == 3  # 5 rows, 2 envs at a time

@@ -10,11 +10,11 @@ Three drivers (``driver:`` in the recipe), one dataset layout:
 - ``mpc`` (``recipes/collect_mpc.yaml``): closed-loop data for DAgger-style aggregation. The
   learned controller (F, G from ``checkpoints``; the fixed set, cost, clearance constraint and
   stop avoidance of ``recipes/mpc.yaml``; horizon ``horizon_steps``) chooses every action, so
-  the data covers the states the evaluated controller visits; with
-  probability ``epsilon`` a decision takes a uniformly random candidate instead of the
-  cheapest (:class:`ExploringPlanner`), and Gaussian noise (``action_noise`` m/s, 0.1x of it on
-  yaw) is added to the executed action. Its chunks also hold ``candidate_index`` (the executed
-  candidate) and ``planned_index`` (the controller's own choice), per step.
+  the data covers the states the evaluated controller visits; with probability ``epsilon`` a
+  decision takes a uniformly random candidate instead of the cheapest, and Gaussian noise
+  (``action_noise`` m/s, 0.1x of it on yaw) is added to the executed action
+  (:class:`~hmpc.mpc.exploration.Exploration`). Its chunks also hold ``candidate_index`` (the
+  executed candidate) and ``planned_index`` (the controller's own choice), per step.
 - ``oracle`` (``recipes/collect_oracle.yaml``): the same exploration around the oracle's choices
   (:class:`~hmpc.mpc.oracle.OraclePlanner`: the candidates scored on clones of the true
   simulator, 28x the simulation per decision), so the data show what the controller that
@@ -86,16 +86,9 @@ from hmpc.envs import DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.candidates import CandidateSet
-from hmpc.mpc.model_env import HapticModelEnv
-from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
-from hmpc.mpc.planner import FixedSetPlanner, Plan
-from hmpc.mpc.policy import (
-    DecisionPolicy,
-    HapticMPCPolicy,
-    load_model,
-    model_env_from_recipe,
-    mpc_recipe,
-)
+from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
+from hmpc.mpc.exploration import Exploration
+from hmpc.mpc.policy import DecisionPolicy, load_model, mpc_recipe
 from hmpc.runtime.backend import Backend, worker_threads
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import env_config, make_env, run_episodes
@@ -185,115 +178,6 @@ class RandomDecisionPolicy(DecisionPolicy):
         return self.draw(x.shape[0])
 
 
-class ExploringPlanner(FixedSetPlanner):
-    """The fixed-set planner with exploration, for closed-loop data collection.
-
-    Each decision scores the whole set as :class:`FixedSetPlanner` does; then, per env, with
-    probability ``epsilon`` a uniformly random candidate replaces the cheapest one (its
-    ``index`` is the executed candidate, so the controller commits that candidate's predictor
-    state), and Gaussian noise of std ``action_noise`` m/s (0.1x of it, in rad per step, on
-    yaw) is added to the action (the committed predictor state stays the candidate's: G never
-    saw the noise). ``epsilon = 0`` and ``action_noise = 0`` plan exactly as
-    :class:`FixedSetPlanner`.
-
-    Example:
-        >>> from tensordict import TensorDict
-        >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
-        >>> from hmpc.mpc.cost import HapticCost
-        >>> recipe = mpc_recipe("recipes/mpc.yaml")
-        >>> model = HapticModel(ForceMapEstimator(), MeasurementPredictor())
-        >>> env = HapticModelEnv(model, HapticCost.from_config(recipe["cost"]))
-        >>> candidates = CandidateSet.from_config(recipe["candidates"])
-        >>> planner = ExploringPlanner(env, candidates, 1.0, 0.0, torch.Generator())
-        >>> with torch.no_grad():
-        ...     plan = planner.plan(env.reset(TensorDict(batch_size=[3])))
-        >>> torch.equal(plan.action, candidates.actions[plan.index])
-        True
-    """
-
-    def __init__(
-        self,
-        env: HapticModelEnv,
-        candidates: CandidateSet,
-        epsilon: float,
-        action_noise: float,
-        generator: torch.Generator,
-    ) -> None:
-        self.check(epsilon, action_noise)
-        super().__init__(env, candidates)
-        self.epsilon, self.action_noise, self.g = float(epsilon), float(action_noise), generator
-
-    @staticmethod
-    def check(epsilon: Any, action_noise: Any) -> None:
-        """:class:`UserError` unless ``0 <= epsilon <= 1`` and ``action_noise >= 0``."""
-        number = (int, float)
-        if not (isinstance(epsilon, number) and 0.0 <= epsilon <= 1.0):
-            raise UserError(f"collect.epsilon must lie in [0, 1], got {epsilon!r}")
-        if not (isinstance(action_noise, number) and action_noise >= 0.0):
-            raise UserError(f"collect.action_noise must be >= 0 m/s, got {action_noise!r}")
-
-    def plan(self, tensordict: TensorDictBase) -> Plan:
-        plan = super().plan(tensordict)
-        index, action = explore(
-            plan.index, self.candidates, self.epsilon, self.action_noise, self.g
-        )
-        return Plan(action, index, plan.costs, plan.forecast)
-
-
-def explore(
-    index: torch.Tensor,
-    candidates: torch.Tensor,
-    epsilon: float,
-    action_noise: float,
-    generator: torch.Generator,
-) -> tuple[torch.Tensor, torch.Tensor]:
-    """The executed candidate (B,) and action (B, 4) for the planner's choice ``index`` (B,):
-    with probability ``epsilon`` a uniformly random candidate instead, plus Gaussian noise of
-    std ``action_noise`` m/s (0.1x of it, in rad per step, on yaw)."""
-    n, k = index.shape[0], len(candidates)
-    explored = torch.rand(n, generator=generator) < epsilon
-    other = torch.randint(k, (n,), generator=generator)
-    noise = torch.randn(n, keys.ACTION_DIM, generator=generator) * torch.tensor(
-        [1.0, 1.0, 1.0, 0.1]
-    )
-    index = torch.where(explored.to(index.device), other.to(index.device), index)
-    return index, candidates[index] + action_noise * noise.to(candidates.device)
-
-
-class ExploringOraclePolicy(OraclePolicy):
-    """The oracle as collection driver: its choice at every decision (Algorithm 1's timing),
-    explored as :func:`explore` does, and no safety monitor.
-
-    Example:
-        >>> from hmpc.envs import DressingConfig
-        >>> env = make_env(DressingConfig(scenario="full_arm"), batch_size=2)
-        >>> planner = OraclePlanner.from_recipe("recipes/mpc.yaml", env.base_env.config, 2, 1)
-        >>> policy = ExploringOraclePolicy(planner, env.base_env, 1.0, 0.0, torch.Generator())
-        >>> env = env.append_transform(policy.make_tensordict_primer())
-        >>> env.rollout(2, policy)[keys.ACTION].shape
-        torch.Size([2, 2, 4])
-    """
-
-    def __init__(
-        self,
-        planner: OraclePlanner,
-        env: DressingEnv,
-        epsilon: float,
-        action_noise: float,
-        generator: torch.Generator,
-    ) -> None:
-        ExploringPlanner.check(epsilon, action_noise)
-        super().__init__(planner, None, env)
-        self.epsilon, self.action_noise, self.g = float(epsilon), float(action_noise), generator
-
-    def decide(
-        self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
-    ) -> torch.Tensor:
-        plan = self.plan_now()
-        candidates = self.planner.candidates.to(plan.index.device)
-        return explore(plan.index, candidates, self.epsilon, self.action_noise, self.g)[1]
-
-
 def _decision_recipe(cfg: dict[str, Any], driver: str) -> dict[str, Any]:
     """``cfg['mpc']``, checked for what a driver that explores the fixed set needs."""
     recipe = mpc_recipe(cfg["mpc"])
@@ -310,32 +194,22 @@ def _decision_recipe(cfg: dict[str, Any], driver: str) -> dict[str, Any]:
     return recipe
 
 
-def mpc_driver(cfg: dict[str, Any], generator: torch.Generator) -> HapticMPCPolicy:
-    """The learned controller of ``cfg['mpc']`` (its clearance constraint and stop avoidance
-    included, as in evaluation) with exploration and no safety monitor."""
-    recipe = _decision_recipe(cfg, "mpc")
-    model = load_model(cfg["checkpoints"])
-    env = model_env_from_recipe(recipe, model, cfg["horizon_steps"])
-    planner = ExploringPlanner(
-        env,
-        CandidateSet.from_config(recipe["candidates"]),
-        cfg["epsilon"],
-        cfg["action_noise"],
-        generator,
-    )
-    return HapticMPCPolicy(planner, safety=None, replan_every=keys.STEPS_PER_DECISION)
-
-
-def oracle_driver(
+def driver_policy(
     cfg: dict[str, Any], env: DressingEnv, generator: torch.Generator
-) -> ExploringOraclePolicy:
-    """The oracle of ``cfg['mpc']`` (cost, candidates, clearance; the horizon
-    ``cfg['horizon_steps']``) driving ``env`` with exploration; its shadow stops at the recipe's
-    safety force."""
-    recipe = _decision_recipe(cfg, "oracle")
-    shadow = dataclasses.replace(env.config, force_limit=float(recipe["safety"]["max_force"]))
-    planner = OraclePlanner.from_recipe(recipe, shadow, env.batch_size[0], cfg["horizon_steps"])
-    return ExploringOraclePolicy(planner, env, cfg["epsilon"], cfg["action_noise"], generator)
+) -> DecisionPolicy:
+    """The recipe's driver for the envs of ``env``: random actions, or the controller of
+    ``cfg['mpc']`` (the learned MPC with its clearance constraint and stop avoidance, as in
+    evaluation, or the oracle) at ``cfg['horizon_steps']``, explored and without a safety
+    monitor (:class:`~hmpc.mpc.controllers.ControllerFactory`)."""
+    driver = cfg.get("driver", "random")
+    if driver == "random":
+        candidates = CandidateSet.from_config(cfg["candidates"]).actions
+        return RandomDecisionPolicy(candidates, cfg, generator)
+    recipe = _decision_recipe(cfg, driver)
+    spec = ControllerSpec(driver, cfg["horizon_steps"])
+    model = load_model(cfg["checkpoints"]) if spec.learned else None
+    exploration = Exploration(cfg["epsilon"], cfg["action_noise"], generator)
+    return ControllerFactory(recipe, model, exploration)(spec, env)
 
 
 def held_out_participants(cfg: dict[str, Any]) -> list[Anthropometry]:
@@ -406,17 +280,9 @@ def collect_chunk(index: int, cfg: dict[str, Any]) -> dict[str, Any]:
     )
     generator = torch.Generator().manual_seed(seed)
     driver = cfg.get("driver", "random")
-    if driver == "oracle":  # it plans on the env it drives, so the env comes first
-        env = make_env(env_cfg, None, n, seed=seed, device=cfg["device"])
-        policy = oracle_driver(cfg, env.base_env, generator)
-        env.append_transform(policy.make_tensordict_primer())
-    else:
-        if driver == "random":
-            candidates = CandidateSet.from_config(cfg["candidates"]).actions
-            policy = RandomDecisionPolicy(candidates, cfg, generator)
-        else:
-            policy = mpc_driver(cfg, generator)
-        env = make_env(env_cfg, policy, n, seed=seed, device=cfg["device"])
+    env = make_env(env_cfg, None, n, seed=seed, device=cfg["device"])  # the oracle plans on it
+    policy = driver_policy(cfg, env.base_env, generator)
+    env.append_transform(policy.make_tensordict_primer())
     env.append_transform(FixedLengthTrials())
     force = cfg.get("strain_up_to_force")
     if force is not None:
@@ -559,7 +425,7 @@ def check_collect_config(cfg: dict[str, Any]) -> dict[str, Any]:
     if driver in ("mpc", "oracle"):
         if not (isinstance(cfg["horizon_steps"], int) and cfg["horizon_steps"] >= 1):
             raise UserError(f"collect.horizon_steps must be an int >= 1: {cfg['horizon_steps']!r}")
-        ExploringPlanner.check(cfg["epsilon"], cfg["action_noise"])
+        Exploration(cfg["epsilon"], cfg["action_noise"])  # its values checked
     held_out_participants(cfg)  # the file reads
     return cfg
 

@@ -31,8 +31,9 @@ from torch import nn
 
 from hmpc import keys
 from hmpc.config import UserError
-from hmpc.envs import DressingConfig, DressingEnv
-from hmpc.mpc.oracle import OraclePlanner
+from hmpc.envs import DressingConfig
+from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
+from hmpc.mpc.oracle import OraclePolicy
 from hmpc.mpc.policy import HapticMPCPolicy, mpc_recipe
 from hmpc.runtime.rollout import episode_summary, make_env, run_episodes
 
@@ -73,10 +74,11 @@ def score_decisions(
     if trials < 1 or max_steps < 1:
         raise UserError(f"trials and max_steps must be >= 1, got {trials} and {max_steps}")
     recipe = mpc_recipe(recipe)
-    policies = {name: HapticMPCPolicy.from_recipe(recipe, model) for name, model in models.items()}
+    spec = ControllerSpec("mpc")
+    policies = {name: ControllerFactory(recipe, model)(spec) for name, model in models.items()}
     env = make_env(DressingConfig(scenario=scenario), policies[driver], trials, seed=seed)
-    oracle = OraclePlanner.from_recipe(recipe, env.base_env.config, trials)
-    scorer = _DecisionScorer(policies, driver, oracle, env.base_env)
+    oracle = ControllerFactory(recipe)(ControllerSpec("oracle"), env.base_env)
+    scorer = _DecisionScorer(policies, driver, oracle)
     rollout = run_episodes(env, scorer, max_steps)
     success = episode_summary(rollout, [keys.SUCCESS])[keys.SUCCESS]
     report: dict = {"driver": driver, "driver_success": float(success.float().mean())}
@@ -101,16 +103,12 @@ class _DecisionScorer(TensorDictModuleBase):
     state and every other model's choice from its own F o G following the driver in shadow."""
 
     def __init__(
-        self,
-        policies: Mapping[str, HapticMPCPolicy],
-        driver: str,
-        oracle: OraclePlanner,
-        sim: DressingEnv,
+        self, policies: Mapping[str, HapticMPCPolicy], driver: str, oracle: OraclePolicy
     ) -> None:
         super().__init__()
-        self.driver, self.policies, self.oracle, self.sim = driver, dict(policies), oracle, sim
+        self.driver, self.policies, self.oracle = driver, dict(policies), oracle
         self.in_keys, self.out_keys = policies[driver].in_keys, policies[driver].out_keys
-        trials = sim.batch_size[0]
+        trials = oracle.sim.batch_size[0]
         self.states = {name: p.model.initial_state(trials) for name, p in policies.items()}
         self.sums = {name: torch.zeros(len(FORCE_BINS_N) + 1, 4) for name in policies}
         self.done = torch.zeros(trials, dtype=torch.bool)  # trials that ended before this step
@@ -125,7 +123,7 @@ class _DecisionScorer(TensorDictModuleBase):
         out = self.policies[self.driver](td)
         if not out[keys.DECIDED].any():
             return out
-        truth = self.oracle.plan_from_state(self.sim.get_state(), list(self.sim.participants))
+        truth = self.oracle.plan_now()
         executed = out["next", keys.CANDIDATE_INDEX]
         bins = torch.bucketize(td[keys.FORCE_MAP].abs().sum(-1), torch.tensor(FORCE_BINS_N))
         best = truth.costs.masked_fill(truth.failed, torch.inf).min(-1).values

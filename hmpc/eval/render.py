@@ -68,7 +68,6 @@ RENDER_KEYS = {
     "env",
     "progress",
 }
-CONTROLLERS = ("straight", "mpc", "oracle")
 SKIN = LinearSegmentedColormap.from_list("skin_force", ["#e9cfb4", "#e8862a", "#b3001b", "#4a0010"])
 TAXEL_SPREAD = 0.025  # m: std of the Gaussian that spreads a taxel's force over the skin
 CLOTH_RGBA = (0.36, 0.55, 0.80, 0.4)
@@ -368,20 +367,17 @@ def render_trajectory(
 
 # --- the command ---------------------------------------------------------------------------
 def render_from_recipe(recipe: dict[str, Any]) -> list[Path]:
-    """``hmpc render``: one trial of ``controller`` on ``scenario`` (``recipes/render.yaml``)."""
-    from hmpc.mpc.oracle import OraclePolicy
-    from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
-    from hmpc.mpc.scripted import StraightLinePolicy
+    """``hmpc render``: one trial of the ``controller`` kind (at ``horizon_steps``) on
+    ``scenario`` (``recipes/render.yaml``)."""
+    from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
+    from hmpc.mpc.policy import load_model, mpc_recipe
     from hmpc.runtime.participants import load_participants
     from hmpc.runtime.rollout import env_config, make_env
 
     check_keys(recipe, RENDER_KEYS, "render config")
-    controller = recipe["controller"]
-    if controller not in CONTROLLERS:
-        raise UserError(f"render: controller must be one of {CONTROLLERS}, got {controller!r}")
+    spec = ControllerSpec(recipe["controller"], recipe["horizon_steps"])
     torch.set_num_threads(1)
     mpc = mpc_recipe(recipe["mpc"])
-    mpc["horizon_steps"] = int(recipe["horizon_steps"])
     fields = {"scenario": recipe["scenario"], **recipe.get("env", {})}
     participant = recipe["participant"]
     if participant is not None:
@@ -393,19 +389,14 @@ def render_from_recipe(recipe: dict[str, Any]) -> list[Path]:
             )
         fields["participant"] = {k: getattr(arms[participant], k) for k in arms[0].as_dict()}
     config = env_config(fields, "render.env")
-    horizon = f"{mpc['horizon_steps'] * keys.CONTROL_DT:.2f} s"
     env = make_env(config, batch_size=1, seed=int(recipe["seed"]))
-    if controller == "straight":
-        policy, label = StraightLinePolicy.from_recipe(mpc), "straight line"
-    elif controller == "mpc":
-        model = load_model(recipe["checkpoints"])
-        policy, label = HapticMPCPolicy.from_recipe(mpc, model), f"MPC {horizon}"
-    else:
-        policy, label = OraclePolicy.from_recipe(mpc, env.base_env), f"oracle {horizon}"
+    model = load_model(recipe["checkpoints"]) if spec.learned else None
+    policy = ControllerFactory(mpc, model)(spec, env.base_env)
     env.append_transform(policy.make_tensordict_primer())
     progress = recipe["scenario"] if recipe.get("progress", True) else None
-    traj = record_trial(env, policy, int(recipe["max_steps"]), controller=label, progress=progress)
-    stem = f"{traj.scenario}_{controller}" + (f"_p{participant}" if participant is not None else "")
+    steps = int(recipe["max_steps"])
+    traj = record_trial(env, policy, steps, controller=spec.name, progress=progress)
+    stem = f"{traj.scenario}_{spec.kind}" + (f"_p{participant}" if participant is not None else "")
     return render_trajectory(
         traj,
         recipe["out_dir"],

@@ -14,7 +14,6 @@ it is read once, for the model chosen. Writes ``selection.json`` and ``selection
 
 from __future__ import annotations
 
-import copy
 import json
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ import torch
 from hmpc import keys
 from hmpc.config import UserError, check_keys
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import env_config, run_row_groups
@@ -92,10 +92,10 @@ def select_models(recipe: dict[str, Any]) -> dict[str, Any]:
     if not isinstance(models, dict) or len(models) < 1:
         raise UserError("select.models must map names to {estimator, predictor} checkpoints")
     torch.set_num_threads(1)
-    mpc = copy.deepcopy(mpc_recipe(recipe["mpc"]))
-    mpc["horizon_steps"] = int(recipe["horizon_steps"])
+    spec = ControllerSpec("mpc", recipe["horizon_steps"])
+    mpc = mpc_recipe(recipe["mpc"])
     policies = {
-        name: HapticMPCPolicy.from_recipe(mpc, load_model(paths)) for name, paths in models.items()
+        name: ControllerFactory(mpc, load_model(paths))(spec) for name, paths in models.items()
     }
     arms = load_participants(recipe["participants"], recipe["list"])
     scenarios = {s: closed_loop_rows(s, policies, arms, recipe) for s in recipe["scenarios"]}
@@ -118,7 +118,7 @@ def select_models(recipe: dict[str, Any]) -> dict[str, Any]:
     ranking.sort(key=lambda r: (-r["success_rate"], r["mean_peak_force_N"]))
     report = {
         "participants": f"{recipe['participants']}:{recipe['list']}",
-        "horizon_s": mpc["horizon_steps"] * keys.CONTROL_DT,
+        "horizon_s": next(iter(policies.values())).env.horizon_steps * keys.CONTROL_DT,
         "max_steps": int(recipe["max_steps"]),
         "ranking": ranking,
         "scenarios": scenarios,

@@ -44,7 +44,6 @@ WANDB_SWEEP_KEYS = {
     "early_terminate",
     "run_cap",
 }
-HORIZON_ROW_KINDS = ("mpc", "oracle", "cem", "mppi")
 SUMMARY_FIELDS = ("success_rate", "peak_force_mean_N", "peak_force_max_N", "safety_stops")
 
 
@@ -93,11 +92,13 @@ def run_name(sweep: dict[str, Any], point: dict[str, Any]) -> str:
 def table1_recipe(point: dict[str, Any], name: str) -> tuple[dict[str, Any], Path]:
     """The Table I recipe of one grid point (its ``out_dir``: the base's, then ``name``) and
     the base's ``out_dir``, where the wandb runs go."""
+    from hmpc.mpc.controllers import PLANNING_KINDS
+
     recipe = load_recipe(point["recipe"])
     plain = {k: v for k, v in point.items() if k not in ("recipe", "horizon_steps", "scenario")}
     recipe = apply_overrides(recipe, plain, f"sweep point {name}")
     if "horizon_steps" in point:
-        for kind in HORIZON_ROW_KINDS:
+        for kind in PLANNING_KINDS:
             if recipe["rows"].get(kind):
                 recipe["rows"][kind] = [point["horizon_steps"]]
     if "scenario" in point:

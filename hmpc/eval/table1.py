@@ -19,7 +19,6 @@ and the paths and force plots.
 
 from __future__ import annotations
 
-import copy
 import functools
 import hashlib
 import os
@@ -36,9 +35,8 @@ from hmpc.config import UserError, check_keys, load_recipe
 from hmpc.envs import dressing
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
-from hmpc.mpc.oracle import OraclePolicy
-from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
-from hmpc.mpc.scripted import StraightLinePolicy
+from hmpc.mpc.controllers import CONTROLLER_KINDS, PLANNING_KINDS, ControllerFactory, ControllerSpec
+from hmpc.mpc.policy import load_model, mpc_recipe
 from hmpc.runtime.backend import Backend, worker_threads
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import env_config, run_row_groups
@@ -66,25 +64,9 @@ OPTIONAL_KEYS = {"backend", "ray"}  # absent: the process backend (hmpc.runtime.
 RENDER_KEYS = {"recipe", "controller", "horizon_steps", "participant"}
 PARTICIPANT_KEYS = {"file", "list", "count"}
 # Row kinds with horizons (env steps), and their labels in the table.
-HORIZON_ROWS = {"mpc": "MPC", "oracle": "oracle", "cem": "CEM", "mppi": "MPPI"}
-ROW_KEYS = {*HORIZON_ROWS, "straight_line"}
 SCENARIOS = ("full_arm", "catch")
 FLAGS = (keys.SUCCESS, keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
 CHUNK_DIR = "chunks"
-
-
-@dataclass(frozen=True)
-class RowSpec:
-    """One row of the table: a controller kind and, for a planner, its horizon in env steps."""
-
-    kind: str
-    horizon_steps: int | None = None
-
-    @property
-    def name(self) -> str:
-        if self.horizon_steps is None:
-            return "straight line"
-        return f"{HORIZON_ROWS[self.kind]} {self.horizon_steps * keys.CONTROL_DT:.2f} s"
 
 
 def _positive_int(value: Any, where: str) -> int:
@@ -93,33 +75,37 @@ def _positive_int(value: Any, where: str) -> int:
     return value
 
 
-def table_rows(rows: dict[str, Any]) -> list[RowSpec]:
-    """The rows named by a recipe's ``rows`` section, in table order.
+def table_rows(rows: dict[str, Any]) -> list[ControllerSpec]:
+    """The rows (controllers) named by a recipe's ``rows`` section, in table order.
 
     Example:
         >>> [r.name for r in table_rows({"mpc": [1, 20], "oracle": [20], "straight_line": True})]
         ['MPC 0.01 s', 'MPC 0.20 s', 'oracle 0.20 s', 'straight line']
     """
     if not isinstance(rows, dict):
-        raise UserError(f"table1.rows must be a mapping of {sorted(ROW_KEYS)}, got {rows!r}")
-    unknown = set(rows) - ROW_KEYS
+        raise UserError(
+            f"table1.rows must be a mapping of {sorted(CONTROLLER_KINDS)}, got {rows!r}"
+        )
+    unknown = set(rows) - set(CONTROLLER_KINDS)
     if unknown:
         raise UserError(
-            f"table1.rows: unknown row kind(s) {sorted(unknown)}; use {sorted(ROW_KEYS)}"
+            f"table1.rows: unknown row kind(s) {sorted(unknown)}; use {sorted(CONTROLLER_KINDS)}"
         )
     out = []
-    for kind in HORIZON_ROWS:
+    for kind in PLANNING_KINDS:
         horizons = rows.get(kind) or []
         if not isinstance(horizons, list):
             raise UserError(f"table1.rows.{kind} must be a list of horizons, got {horizons!r}")
         if len(set(horizons)) != len(horizons):
             raise UserError(f"table1.rows.{kind} lists a horizon twice: {horizons}")
         for h in horizons:
-            out.append(RowSpec(kind, _positive_int(h, f"table1.rows.{kind} horizon (env steps)")))
+            out.append(
+                ControllerSpec(kind, _positive_int(h, f"table1.rows.{kind} horizon (env steps)"))
+            )
     if not isinstance(rows.get("straight_line", False), bool):
         raise UserError("table1.rows.straight_line must be true or false")
     if rows.get("straight_line", False):
-        out.append(RowSpec("straight_line"))
+        out.append(ControllerSpec("straight_line"))
     if not out:
         raise UserError("table1.rows names no controller")
     return out
@@ -245,30 +231,18 @@ def _fingerprint(recipe: dict[str, Any], mpc: dict[str, Any], arms: list[Anthrop
     }
 
 
-def _policy(row: RowSpec, mpc: dict[str, Any], model, env, rows: slice):
-    """The controller of one row, driving envs ``rows`` of ``env`` (the oracle needs them)."""
-    if row.kind == "straight_line":
-        return StraightLinePolicy.from_recipe(mpc)
-    r = copy.deepcopy(mpc)
-    r["horizon_steps"] = row.horizon_steps
-    if row.kind == "oracle":
-        return OraclePolicy.from_recipe(r, env, rows)
-    r["planner"] = {"mpc": mpc["planner"], "cem": "cem", "mppi": "mppi"}[row.kind]
-    return HapticMPCPolicy.from_recipe(r, model)
-
-
 def run_chunk(
     scenario: str,
     seed: int,
-    rows: list[RowSpec],
+    rows: list[ControllerSpec],
     slots: list[tuple[int, int]],
     arms: list[Anthropometry],
     recipe: dict[str, Any],
-    mpc: dict[str, Any],
-    model,
+    make: ControllerFactory,
     progress: str | None = None,
 ) -> dict[str, Any]:
-    """One batched env: every row of ``rows`` drives one env per (participant, trial) slot.
+    """One batched env: every row of ``rows`` (its controller built by ``make``) drives one
+    env per (participant, trial) slot.
 
     Returns the per-trial rows and, per trial, the gripper path ``pos`` (n, T, 3) and ``force``
     |F| (n, T), NaN after the step that ended the trial.
@@ -282,7 +256,7 @@ def run_chunk(
         config,
         [arms[p] for p, _ in slots],
         rows,
-        lambda row, env, envs: _policy(row, mpc, model, env, envs),
+        make,
         int(recipe["max_steps"]),
         FLAGS,
         seed=seed,
@@ -362,8 +336,7 @@ def simulate_chunk(job: ChunkJob, recipe: dict[str, Any], progress: bool) -> flo
         [slots[s] for s in job.slot_ids],
         arms,
         recipe,
-        mpc_recipe(recipe["mpc"]),
-        load_model(recipe["checkpoints"]),
+        ControllerFactory(mpc_recipe(recipe["mpc"]), load_model(recipe["checkpoints"])),
         progress=f"{scenario} chunk {job.spec['chunk']}" if progress else None,
     )
     chunk.update(spec=job.spec, wall_s=time.perf_counter() - c0)
@@ -429,7 +402,6 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
-    "RowSpec",
     "check_table1_recipe",
     "chunk_layout",
     "run_table1",

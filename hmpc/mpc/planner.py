@@ -140,23 +140,28 @@ class ReturnAdvantage(nn.Module):
         return tensordict
 
 
-def chains_decisions(recipe: Mapping) -> bool:
-    """Whether the recipe's planner rolls out several decisions (``planning_horizon > 1``), so
-    that its :class:`HapticModelEnv` must advance the estimator at every step."""
-    name = recipe.get("planner")
+def chains_decisions(recipe: Mapping, planner: str | None = None) -> bool:
+    """Whether the planner (``planner``, default the recipe's) rolls out several decisions
+    (``planning_horizon > 1``), so that its :class:`HapticModelEnv` must advance the estimator
+    at every step."""
+    name = planner or recipe.get("planner")
     return name in ("cem", "mppi") and (recipe.get(name) or {}).get("planning_horizon", 1) > 1
 
 
 def build_planner(
-    recipe: Mapping, env: HapticModelEnv, candidates: CandidateSet | None = None
+    recipe: Mapping,
+    env: HapticModelEnv,
+    candidates: CandidateSet | None = None,
+    planner: str | None = None,
 ) -> MPCPlannerBase:
-    """The planner named by ``recipe["planner"]`` with its settings from the recipe.
+    """The planner named ``planner`` (default ``recipe["planner"]``) with its settings from
+    the recipe.
 
     ``fixed_set`` needs ``candidates``; ``cem`` and ``mppi`` read the ``cem`` / ``mppi``
     section (``planning_horizon`` in decisions of ``horizon_steps`` each, ``optim_steps``,
     ``num_candidates``, ``top_k``, and for MPPI ``temperature``).
     """
-    name = recipe.get("planner")
+    name = planner or recipe.get("planner")
     if name not in PLANNERS:
         raise ValueError(f"unknown planner {name!r}; expected one of {PLANNERS}")
     if name == "fixed_set":

@@ -110,16 +110,20 @@ def check_replan_every(replan_every: int) -> int:
 
 
 def model_env_from_recipe(
-    recipe: Mapping, model: nn.Module, horizon_steps: int | None = None
+    recipe: Mapping,
+    model: nn.Module,
+    horizon_steps: int | None = None,
+    planner: str | None = None,
 ) -> HapticModelEnv:
     """The model env the planners score on: ``model`` (F o G) with the recipe's cost J,
-    clearance constraint and stop avoidance; the recipe's ``horizon_steps`` unless given.
-    Every controller built from ``recipes/mpc.yaml`` (evaluation, DAgger collection) uses it."""
+    clearance constraint and stop avoidance, for ``planner`` (default the recipe's); the
+    recipe's ``horizon_steps`` unless given. Every learned controller
+    (:class:`~hmpc.mpc.controllers.ControllerFactory`: evaluation, DAgger collection) uses it."""
     return HapticModelEnv(
         model,
         HapticCost.from_config(recipe["cost"]),
         recipe["horizon_steps"] if horizon_steps is None else horizon_steps,
-        advance_estimator=chains_decisions(recipe),
+        advance_estimator=chains_decisions(recipe, planner),
         clearance=ClearanceConstraint.from_config(
             recipe["clearance"], check_replan_every(recipe["replan_every"])
         ),
@@ -295,20 +299,25 @@ class HapticMPCPolicy(DecisionPolicy):
 
     @classmethod
     def from_recipe(
-        cls, recipe: Mapping | str | Path, model: nn.Module | None = None
+        cls,
+        recipe: Mapping | str | Path,
+        model: nn.Module | None = None,
+        horizon_steps: int | None = None,
+        planner: str | None = None,
     ) -> HapticMPCPolicy:
         """Cost, candidates, planner, timing, clearance, stop avoidance and safety from
-        ``recipes/mpc.yaml``.
+        ``recipes/mpc.yaml``; ``horizon_steps`` and ``planner`` default to the recipe's (the
+        commands name them by a :class:`~hmpc.mpc.controllers.ControllerSpec`).
 
         ``model`` defaults to the recipe's checkpoints (``FileNotFoundError`` if missing).
         """
         recipe = mpc_recipe(recipe)
         if model is None:
             model = load_model(recipe.get("checkpoints"))
-        env = model_env_from_recipe(recipe, model)
-        planner = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]))
+        env = model_env_from_recipe(recipe, model, horizon_steps, planner)
+        chosen = build_planner(recipe, env, CandidateSet.from_config(recipe["candidates"]), planner)
         safety = SafetyMonitor.from_config(recipe["safety"], env.device)
-        return cls(planner, safety, recipe["replan_every"])
+        return cls(chosen, safety, recipe["replan_every"])
 
     @property
     def env(self) -> HapticModelEnv:
