@@ -2,9 +2,11 @@
 
 Every command is one row of :data:`COMMANDS`: its name, its help line, an example, the function
 that adds its arguments and the function that runs it, so a command's parser and handler sit
-side by side and ``hmpc --help`` lists them all (``hmpc CMD --help`` shows the example). Recipe
-commands read a YAML recipe; ``--set a.b=value`` overrides one entry (YAML syntax for the value)
-and an unknown key is an error.
+side by side and ``hmpc --help`` lists them all (``hmpc CMD --help`` shows the example). Every
+command but ``sysid-convert`` reads a YAML recipe (:func:`hmpc.config.load_recipe`); ``--set
+a.b=value`` overrides one entry (YAML syntax for the value) and an unknown key is an error. A
+command's own flags (``render``, ``evaluate``, ``decisions``, ``check-scenarios``) set the recipe
+keys of the same names; on ``check-scenarios``, ``--set`` overrides the simulator instead.
 
 A mistake in what the user gives (a missing or corrupt file, an unknown key, a bad value) is
 answered with one line on stderr naming the file or key, and exit status 2.
@@ -19,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from hmpc.config import UserError, load_recipe, nest_overrides, parse_overrides
+from hmpc.config import UserError, check_keys, load_recipe, nest_overrides, parse_overrides
 
 
 @dataclass(frozen=True)
@@ -91,79 +93,92 @@ def _select(args: argparse.Namespace) -> None:
     print(select_models(_recipe(args))["markdown"])
 
 
+_EVALUATE_FLAGS = ("estimator", "predictor", "dataset", "out", "split")
+
+
 def _evaluate_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--estimator")
-    parser.add_argument("--predictor")
-    parser.add_argument(
-        "--dataset", required=True, nargs="+", help="one or more collection dirs (as trained)"
-    )
-    parser.add_argument("--out", default="outputs/metrics")
+    parser.add_argument("recipe", nargs="?", default="recipes/evaluate.yaml")
+    parser.add_argument("--estimator", help="F checkpoint")
+    parser.add_argument("--predictor", help="G checkpoint")
+    parser.add_argument("--dataset", nargs="+", help="one or more collection dirs (as trained)")
+    parser.add_argument("--out", help="report folder")
     parser.add_argument(
         "--split",
-        default="test",
         choices=("test", "val"),  # hmpc.eval.metrics.EVAL_SPLITS, without importing torch here
         help="test: the held-out report; val: compare candidate models without reading test",
     )
+    _add_set(parser)
 
 
 def _evaluate(args: argparse.Namespace) -> None:
-    from hmpc.data.dataset import load_dataset
-    from hmpc.eval.metrics import evaluate
+    from hmpc.eval.metrics import evaluate_from_recipe
 
-    results = evaluate(
-        args.estimator, args.predictor, load_dataset(args.dataset), args.out, split=args.split
-    )
+    results = evaluate_from_recipe(_recipe(args, _EVALUATE_FLAGS))
     print(json.dumps(results.get("targets", results), indent=1))
 
 
+_DECISIONS_FLAGS = ("driver", "mpc", "scenario", "trials", "max_steps", "seed", "out")
+
+
 def _decisions_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("recipe", nargs="?", default="recipes/decisions.yaml")
     parser.add_argument(
         "--model",
         action="append",
-        required=True,
         metavar="NAME=ESTIMATOR.pt,PREDICTOR.pt",
-        help="a pair to score (repeat for several)",
+        help="a pair to score (repeat for several); replaces the recipe's models",
     )
-    parser.add_argument("--driver", required=True, help="the NAME whose controller moves the envs")
-    parser.add_argument("--recipe", default="recipes/mpc.yaml")
-    parser.add_argument("--scenario", default="full_arm")
-    parser.add_argument("--trials", type=int, default=8)
-    parser.add_argument("--max-steps", type=int, default=1500)
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="outputs/decisions.json")
+    parser.add_argument("--driver", help="the NAME whose controller moves the envs")
+    parser.add_argument("--recipe", dest="mpc", metavar="MPC_RECIPE", help="the MPC recipe")
+    parser.add_argument("--scenario")
+    parser.add_argument("--trials", type=int)
+    parser.add_argument("--max-steps", type=int)
+    parser.add_argument("--seed", type=int)
+    parser.add_argument("--out", help="report file (JSON)")
+    _add_set(parser)
 
 
 def _decisions(args: argparse.Namespace) -> None:
-    from hmpc.eval.decisions import score_decisions
-    from hmpc.mpc.policy import load_model
+    from hmpc.eval.decisions import decisions_from_recipe
 
-    models = {}
-    for item in args.model:
-        name, sep, paths = item.partition("=")
-        estimator, comma, predictor = paths.partition(",")
-        if not (sep and comma and name):
-            raise UserError(f"--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt, got {item!r}")
-        if name in models:
-            raise UserError(f"--model {name!r} is given twice")
-        models[name] = load_model({"estimator": estimator, "predictor": predictor})
-    report = score_decisions(
-        args.recipe, models, args.driver, args.scenario, args.trials, args.max_steps, args.seed
-    )
-    _write_json(args.out, report)
-    print(json.dumps(report, indent=1))
+    recipe = _recipe(args, _DECISIONS_FLAGS)
+    if args.model:
+        recipe["models"] = {}
+        for item in args.model:
+            name, sep, paths = item.partition("=")
+            estimator, comma, predictor = paths.partition(",")
+            if not (sep and comma and name):
+                raise UserError(f"--model expects NAME=ESTIMATOR.pt,PREDICTOR.pt, got {item!r}")
+            if name in recipe["models"]:
+                raise UserError(f"--model {name!r} is given twice")
+            recipe["models"][name] = {"estimator": estimator, "predictor": predictor}
+    print(json.dumps(decisions_from_recipe(recipe), indent=1))
+
+
+_CHECK_SCENARIOS_FLAGS = (
+    "participants", "list", "out", "scenarios", "count", "oracle", "horizons", "oracle_steps",
+    "jitter_repeats",
+)  # fmt: skip
 
 
 def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("participants", nargs="?", default="recipes/participants.yaml")
-    parser.add_argument("--list", default="evaluation", help="which participant list of the file")
-    parser.add_argument("--out", default="outputs/scenario_check.json")
-    parser.add_argument("--scenarios", nargs="+", default=["catch", "full_arm"])
-    parser.add_argument("--count", type=int, help="only the first N participants of the list")
-    parser.add_argument("--oracle", action="store_true", help="also run the oracle at --horizons")
-    parser.add_argument("--horizons", type=int, nargs="+", default=[1, 20], help="env steps")
-    parser.add_argument("--oracle-steps", type=int, default=1500, help="oracle trial length")
+    parser.add_argument("participants", nargs="?", help="participants file")
     parser.add_argument(
-        "--jitter-repeats", type=int, default=0, help="N more pulls each with the fist jittered"
+        "--recipe",
+        default="recipes/check_scenarios.yaml",
+        help="the command's recipe (its defaults); the other flags set its keys",
+    )
+    parser.add_argument("--list", help="which participant list of the file")
+    parser.add_argument("--out", help="report file (JSON)")
+    parser.add_argument("--scenarios", nargs="+")
+    parser.add_argument("--count", type=int, help="only the first N participants of the list")
+    parser.add_argument(
+        "--oracle", action="store_true", default=None, help="also run the oracle at --horizons"
+    )
+    parser.add_argument("--horizons", type=int, nargs="+", help="env steps")
+    parser.add_argument("--oracle-steps", type=int, help="oracle trial length")
+    parser.add_argument(
+        "--jitter-repeats", type=int, help="N more pulls each with the fist jittered"
     )
     parser.add_argument(
         "--set",
@@ -177,26 +192,30 @@ def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
 def _check_scenarios(args: argparse.Namespace) -> None:
     from hmpc.eval.scenario_check import check_scenarios
 
-    bad_count = args.count is not None and args.count < 1
-    if not set(args.scenarios) <= {"catch", "full_arm"} or bad_count or args.jitter_repeats < 0:
+    recipe = load_recipe(args.recipe, _given(args, _CHECK_SCENARIOS_FLAGS))  # --set: simulator
+    check_keys(recipe, set(_CHECK_SCENARIOS_FLAGS), "check-scenarios")
+    count = recipe["count"]
+    bad_count = count is not None and count < 1
+    scenarios = recipe["scenarios"]
+    if not set(scenarios) <= {"catch", "full_arm"} or bad_count or recipe["jitter_repeats"] < 0:
         raise UserError(
             "check-scenarios: --scenarios of catch, full_arm; --count >= 1; --jitter-repeats >= 0"
         )
     report = check_scenarios(
-        args.participants,
-        args.list,
-        args.horizons if args.oracle else None,
-        tuple(args.scenarios),
-        args.count,
-        args.oracle_steps,
+        recipe["participants"],
+        recipe["list"],
+        recipe["horizons"] if recipe["oracle"] else None,
+        tuple(scenarios),
+        count,
+        recipe["oracle_steps"],
         nest_overrides(parse_overrides(args.set)),
-        args.jitter_repeats,
+        recipe["jitter_repeats"],
     )
-    _write_json(args.out, report)
-    for scenario in args.scenarios:
+    _write_json(recipe["out"], report)
+    for scenario in scenarios:
         row = report[scenario]
         print(
-            f"{scenario}: {row['as_in_the_paper']:.0%} of {args.list} as in the paper, "
+            f"{scenario}: {row['as_in_the_paper']:.0%} of {recipe['list']} as in the paper, "
             f"{row['hooked_on_the_fist']:.0%} hooked on the fist"
         )
         if "jittered" in row:
@@ -207,7 +226,7 @@ def _check_scenarios(args: argparse.Namespace) -> None:
             )
         for horizon, row in report[scenario].get("oracle", {}).items():
             print(f"  oracle {horizon}: {row['success']:.0%} success")
-    print(f"rows: {args.out}")
+    print(f"rows: {recipe['out']}")
 
 
 _RENDER_FLAGS = ("scenario", "controller", "horizon_steps", "participant", "out_dir")

@@ -1,9 +1,14 @@
 """The one recipe loader: YAML files that compose by reference, and one override rule.
 
+Every ``hmpc`` command reads its recipe with :func:`load_recipe` (``hmpc/cli.py``).
+
 - **YAML 1.2 numbers.** PyYAML follows YAML 1.1, where a float needs a dot: ``1e-5`` is read as
   the *string* ``"1e-5"``. :class:`RecipeLoader` also reads exponent-only numbers as floats.
 - **References.** A section written ``{from: recipes/mpc.yaml}`` is the section of the same name
   in that file (paths relative to the working directory), so a number lives in one recipe.
+- **Defaults.** A command whose recipes may leave keys out (``train``) gives its complete
+  recipe as ``defaults``: the file's keys update it (an unknown one is an error that names it)
+  and the keys it leaves out keep their defaults.
 - **Overrides.** ``--set a.b=value`` (:func:`parse_overrides`) sets an existing key; a key the
   recipe does not have is an error that names it (:func:`apply_overrides`).
 
@@ -27,7 +32,7 @@ from __future__ import annotations
 
 import copy
 import re
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -151,13 +156,26 @@ def check_keys(recipe: Mapping[str, Any], allowed: set[str], where: str) -> None
 
 
 def load_recipe(
-    recipe: Mapping | str | Path, overrides: Mapping[str, Any] | None = None
+    recipe: Mapping | str | Path,
+    overrides: Mapping[str, Any] | None = None,
+    defaults: Callable[[dict[str, Any]], Mapping[str, Any]] | None = None,
 ) -> dict[str, Any]:
-    """A recipe (a YAML file or a mapping) with its references resolved and ``overrides`` set."""
+    """A recipe (a YAML file or a mapping) with its references resolved, over ``defaults`` (a
+    function of the recipe that returns the command's complete recipe for it, e.g. by its
+    ``kind``), and ``overrides`` set.
+
+    Example:
+        >>> complete = lambda recipe: {"kind": None, "optim": {"lr": 0.001, "batch_size": 32}}
+        >>> load_recipe({"optim": {"lr": 0.01}}, {"optim.batch_size": 8}, complete)
+        {'kind': None, 'optim': {'lr': 0.01, 'batch_size': 8}}
+    """
     if isinstance(recipe, (str, Path)):
         where, data = str(recipe), read_yaml(recipe)
     elif isinstance(recipe, Mapping):
         where, data = "recipe", copy.deepcopy(dict(recipe))
     else:
         raise UserError(f"a recipe must be a mapping or a file, got {type(recipe).__name__}")
-    return apply_overrides(resolve_references(data, where), overrides or {}, where)
+    data = resolve_references(data, where)
+    if defaults is not None:
+        data = apply_overrides(copy.deepcopy(dict(defaults(data))), data, where)
+    return apply_overrides(data, overrides or {}, where)

@@ -37,7 +37,7 @@ from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 from tqdm.auto import tqdm
 
-from hmpc.config import UserError, apply_overrides, load_recipe
+from hmpc.config import UserError, load_recipe
 from hmpc.data.dataset import (
     HELD,
     MAX_SKIPPED_SHARE,
@@ -79,6 +79,7 @@ __all__ = [
     "TARGET_FORCE_MAP",
     "default_config",
     "estimator_sequences",
+    "recipe_defaults",
     "resolve_config",
     "train_estimator",
     "train_from_recipe",
@@ -223,33 +224,37 @@ def _check_values(c: dict) -> None:
         raise UserError("split.val_fraction + split.test_fraction must be < 1")
 
 
-def train_from_recipe(recipe_path: str | Path, overrides: Mapping | None = None) -> Path:
+def recipe_defaults(recipe: Mapping) -> dict:
+    """The complete training recipe of ``recipe``'s ``kind``: its paths (``kind``, ``dataset``,
+    ``out_dir``, ``held_out_participants``; none set) and :func:`default_config`, the
+    ``defaults`` of :func:`~hmpc.config.load_recipe` for ``hmpc train``."""
+    if recipe.get("kind") is None:
+        raise UserError(f"the training recipe is missing 'kind' (one of {list(_KINDS)})")
+    return {
+        **dict.fromkeys(_RECIPE_PATHS),
+        "kind": recipe["kind"],
+        **default_config(recipe["kind"]),
+    }
+
+
+def train_from_recipe(recipe: Mapping | str | Path, overrides: Mapping | None = None) -> Path:
     """Train what a recipe describes; returns the best checkpoint's path.
 
     The recipe holds ``kind`` (estimator | predictor), ``dataset`` (a chunk directory or a
     list of them, see :func:`~hmpc.data.dataset.load_dataset`), ``out_dir`` (paths relative to
     the working directory), optionally ``held_out_participants`` (a participants file: a
     dataset with a trial on one of its arms is refused) and any :func:`default_config`
-    sections (the others keep their defaults). ``overrides`` follow
+    sections (the others keep their defaults, :func:`recipe_defaults`). ``overrides`` follow
     :func:`hmpc.config.apply_overrides`, e.g. ``{"train.max_epochs": 5}``.
     """
-    recipe = load_recipe(recipe_path)
-    for key in ("kind", "dataset", "out_dir"):
-        if key not in recipe:
-            raise UserError(f"{recipe_path}: the recipe is missing {key!r}")
-    paths = {key: recipe.pop(key) for key in _RECIPE_PATHS if key in recipe}
-    kind = paths["kind"]
-    _check_kind(kind)
-    full = {**paths, **resolve_config(kind, recipe)}
-    full = apply_overrides(full, overrides or {}, str(recipe_path))
-    paths = {key: full.pop(key) for key in _RECIPE_PATHS if key in full}
-    _check_kind(paths["kind"])
-    full = resolve_config(paths["kind"], full)  # a bad setting is named before data is read
-    dataset = load_dataset(paths["dataset"])
-    if paths.get("held_out_participants") is not None:
-        _refuse_held_out(dataset, paths["held_out_participants"])
-    train = train_estimator if paths["kind"] == "estimator" else train_predictor
-    return train(full, dataset, paths["out_dir"])
+    config = load_recipe(recipe, overrides, recipe_defaults)
+    paths = {key: config.pop(key) for key in _RECIPE_PATHS}
+    for key in ("dataset", "out_dir"):
+        if paths[key] is None:
+            raise UserError(f"{recipe}: the recipe is missing {key!r}")
+    _check_kind(paths["kind"])  # also a --set kind=...
+    task = _TASKS[paths["kind"]]
+    return _fit(task, config, paths["dataset"], paths["out_dir"], paths["held_out_participants"])
 
 
 def _refuse_held_out(dataset: TensorDictBase, participants_path: str | Path) -> None:
@@ -403,14 +408,21 @@ def _warm_start(module: torch.nn.Module, path: str) -> torch.nn.Module:
 
 # --- the loop ------------------------------------------------------------------------------
 _Task = type[_EstimatorTask] | type[_PredictorTask]
+_TASKS: dict[str, _Task] = {task.kind: task for task in (_EstimatorTask, _PredictorTask)}
 
 
 def _fit(
-    task: _Task, config: Mapping, dataset: TensorDictBase | str | Path, out_dir: str | Path
+    task: _Task,
+    config: Mapping,
+    dataset: TensorDictBase | str | Path,
+    out_dir: str | Path,
+    held_out_participants: str | Path | None = None,
 ) -> Path:
-    config = resolve_config(task.kind, config)
+    config = resolve_config(task.kind, config)  # a bad setting is named before data is read
     if not isinstance(dataset, TensorDictBase):
         dataset = load_dataset(dataset)
+    if held_out_participants is not None:
+        _refuse_held_out(dataset, held_out_participants)
     check_dataset(dataset)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,10 @@ own F o G, each following the driver's trajectory in shadow (it estimates every 
 and commits the candidate the driver executed). A model's **regret** at a decision is the true
 J of its choice minus the true J of the best candidate whose true rollout does not end the
 trial; choosing one that does end it (10 N stop, collision, ...) is counted apart. Decisions are
-grouped by the true total arm force at decision time.
+grouped by the true total arm force at decision time. Every controller, the oracle's included,
+has the horizon ``horizon_steps`` (default: the MPC recipe's).
+
+``hmpc decisions`` reads ``recipes/decisions.yaml`` (:func:`decisions_from_recipe`).
 
 Example:
     >>> from hmpc.modules import ForceMapEstimator, HapticModel, MeasurementPredictor
@@ -21,8 +24,10 @@ Example:
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from pathlib import Path
+from typing import Any
 
 import torch
 from tensordict import TensorDictBase
@@ -30,12 +35,24 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from hmpc import keys
-from hmpc.config import UserError
+from hmpc.config import UserError, check_keys
 from hmpc.envs import DressingConfig
 from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
 from hmpc.mpc.oracle import OraclePolicy
-from hmpc.mpc.policy import HapticMPCPolicy, mpc_recipe
+from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
 from hmpc.runtime.rollout import episode_summary, make_env, run_episodes
+
+DECISIONS_KEYS = {
+    "mpc",
+    "models",
+    "driver",
+    "horizon_steps",
+    "scenario",
+    "trials",
+    "max_steps",
+    "seed",
+    "out",
+}
 
 # Upper edges [N] of the true total arm force bins decisions are grouped by.
 FORCE_BINS_N = (1.0, 3.0, 6.0, float("inf"))
@@ -55,6 +72,7 @@ def score_decisions(
     trials: int = 8,
     max_steps: int = 1500,
     seed: int = 0,
+    horizon_steps: int | None = None,
 ) -> dict:
     """Regret of each model's choices against the oracle along the driver's trials.
 
@@ -63,6 +81,7 @@ def score_decisions(
         models: name -> F o G (``HapticModel``) to score; ``driver`` is one of them.
         driver: the model whose controller moves the envs.
         scenario, trials, max_steps, seed: the trials (one batched env).
+        horizon_steps: of every controller and the oracle (``None``: the recipe's).
 
     Returns:
         ``{name: {bin: {"decisions", "mean_regret", "oracle_agreement", "chose_failing"}}}``
@@ -74,10 +93,10 @@ def score_decisions(
     if trials < 1 or max_steps < 1:
         raise UserError(f"trials and max_steps must be >= 1, got {trials} and {max_steps}")
     recipe = mpc_recipe(recipe)
-    spec = ControllerSpec("mpc")
+    spec = ControllerSpec("mpc", horizon_steps)
     policies = {name: ControllerFactory(recipe, model)(spec) for name, model in models.items()}
     env = make_env(DressingConfig(scenario=scenario), policies[driver], trials, seed=seed)
-    oracle = ControllerFactory(recipe)(ControllerSpec("oracle"), env.base_env)
+    oracle = ControllerFactory(recipe)(ControllerSpec("oracle", horizon_steps), env.base_env)
     scorer = _DecisionScorer(policies, driver, oracle)
     rollout = run_episodes(env, scorer, max_steps)
     success = episode_summary(rollout, [keys.SUCCESS])[keys.SUCCESS]
@@ -95,6 +114,34 @@ def score_decisions(
                 "oracle_agreement": agree / n,
                 "chose_failing": int(failing),
             }
+    return report
+
+
+def decisions_from_recipe(recipe: dict[str, Any]) -> dict:
+    """``hmpc decisions``: :func:`score_decisions` of the recipe's ``models`` (name:
+    ``{estimator, predictor}`` checkpoints), written to ``out``; returns the report."""
+    check_keys(recipe, DECISIONS_KEYS, "decisions")
+    models = recipe["models"]
+    if not isinstance(models, Mapping) or not models:
+        raise UserError(
+            "decisions: no models to score: give --model NAME=ESTIMATOR.pt,PREDICTOR.pt or set "
+            "models (name: {estimator, predictor})"
+        )
+    if recipe["driver"] is None:
+        raise UserError("decisions: no driver: give --driver NAME (one of the models)")
+    report = score_decisions(
+        recipe["mpc"],
+        {name: load_model(paths) for name, paths in models.items()},
+        recipe["driver"],
+        recipe["scenario"],
+        recipe["trials"],
+        recipe["max_steps"],
+        recipe["seed"],
+        recipe["horizon_steps"],
+    )
+    out = Path(recipe["out"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
     return report
 
 

@@ -21,6 +21,8 @@ is read once, for the model chosen.
 Targets (reported, never assumed): F's total-force MAE <= 0.5 x ridge; G's force RMSE at
 0.2 s <= 0.5 x persistence.
 
+``hmpc evaluate`` reads ``recipes/evaluate.yaml`` (:func:`evaluate_from_recipe`).
+
 Example:
     >>> from hmpc.eval.metrics import evaluate
     >>> results = evaluate("outputs/train/estimator/estimator.pt",
@@ -39,7 +41,7 @@ from matplotlib.figure import Figure
 from tensordict import TensorDict, TensorDictBase
 from torchrl.modules import set_recurrent_mode
 
-from hmpc.config import UserError
+from hmpc.config import UserError, check_keys
 from hmpc.data.dataset import (
     HELD,
     MAX_SKIPPED_SHARE,
@@ -78,6 +80,7 @@ __all__ = [
     "composed_metrics",
     "estimator_metrics",
     "evaluate",
+    "evaluate_from_recipe",
     "predictor_metrics",
     "run_estimator",
     "run_predictor",
@@ -87,6 +90,7 @@ HORIZONS_S = (0.01, 0.05, 0.2)
 CONTACT_THRESHOLD_N = 1.0
 TARGET_RATIO = 0.5
 EVAL_SPLITS = ("test", "val")
+EVALUATE_KEYS = {"estimator", "predictor", "dataset", "out", "split"}
 
 
 class RidgeRegression:
@@ -390,6 +394,22 @@ def evaluate(
     (out_dir / "metrics.json").write_text(json.dumps(results, indent=2))
     (out_dir / "report.md").write_text(_markdown(results, plots))
     return results
+
+
+def evaluate_from_recipe(recipe: dict) -> dict:
+    """``hmpc evaluate``: :func:`evaluate` of the recipe's checkpoints (``estimator``,
+    ``predictor``; either may be null) on ``dataset`` (a collection directory or a list, as
+    trained on), written to ``out``; ``split`` is ``test`` or ``val``."""
+    check_keys(recipe, EVALUATE_KEYS, "evaluate")
+    if recipe["dataset"] is None:
+        raise UserError("evaluate: no dataset: give --dataset DIR [DIR ...] or set dataset")
+    return evaluate(
+        recipe["estimator"],
+        recipe["predictor"],
+        load_dataset(recipe["dataset"]),
+        recipe["out"],
+        split=recipe["split"],
+    )
 
 
 def _target(value: float, baseline: float, name: str) -> dict:
