@@ -157,7 +157,7 @@ def _decisions(args: argparse.Namespace) -> None:
 
 _CHECK_SCENARIOS_FLAGS = (
     "participants", "list", "out", "scenarios", "count", "oracle", "horizons", "oracle_steps",
-    "jitter_repeats",
+    "jitter_repeats", "mpc",
 )  # fmt: skip
 
 
@@ -177,6 +177,7 @@ def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--horizons", type=int, nargs="+", help="env steps")
     parser.add_argument("--oracle-steps", type=int, help="oracle trial length")
+    parser.add_argument("--mpc", help="the oracle's MPC recipe (cost, candidates)")
     parser.add_argument(
         "--jitter-repeats", type=int, help="N more pulls each with the fist jittered"
     )
@@ -210,6 +211,7 @@ def _check_scenarios(args: argparse.Namespace) -> None:
         recipe["oracle_steps"],
         nest_overrides(parse_overrides(args.set)),
         recipe["jitter_repeats"],
+        recipe["mpc"],
     )
     _write_json(recipe["out"], report)
     for scenario in scenarios:

@@ -10,5 +10,6 @@ count: null                    # null: every participant of the list; n: the fir
 jitter_repeats: 0              # n more pulls per participant with Table I's fist jitter
 oracle: false                  # also run the oracle at each of `horizons`
 horizons: [1, 20]              # env steps (0.01 and 0.2 s)
+mpc: recipes/mpc_paper.yaml    # the oracle's cost and candidates: the paper's J (issue 26)
 oracle_steps: 1500             # 15 s per oracle trial at most
 out: outputs/scenario_check.json

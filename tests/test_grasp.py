@@ -122,6 +122,32 @@ def test_the_fingers_lie_across_the_fists_front_with_grooves_between():
         Anthropometry(fingers=4, finger_radius=0.02)
 
 
+def test_wrapped_fingers_curl_round_the_fist_with_grooves_all_along():
+    """finger_wrap > 0: each finger a polyline of capsules whose joints lie on the fist's
+    surface, spanning the wrap symmetrically about the front, so the grooves between
+    neighbours keep their depth (finger_radius) round the fist's sides."""
+    import math
+
+    from hmpc.envs.dressing.anthropometry import FINGER_SEGMENTS, Anthropometry
+
+    arm = Anthropometry(
+        fingers=2, finger_radius=0.013, finger_wrap=math.pi, fist_center=(0.1, 0, 0)
+    )
+    fingers = [c for c in arm.capsules() if c[0].startswith("finger")]
+    assert len(fingers) == 2 * FINGER_SEGMENTS
+    fist = torch.tensor(arm.fist_center, dtype=torch.float64)
+    for _, _, a, b, r in fingers:
+        for end in (a, b):
+            assert float(torch.linalg.norm((end - fist)[:2])) == pytest.approx(arm.fist_radius)
+        assert float(a[2]) == pytest.approx(float(b[2])) and r == 0.013
+    ends = torch.stack([c[2] for c in fingers] + [c[3] for c in fingers]) - fist
+    angles = torch.atan2(ends[:, 1], -ends[:, 0])
+    assert float(angles.min()) == pytest.approx(-math.pi / 2)
+    assert float(angles.max()) == pytest.approx(math.pi / 2)
+    with pytest.raises(ValueError, match="finger_wrap"):
+        Anthropometry(fingers=2, finger_wrap=-0.1)
+
+
 def test_an_arm_of_another_finger_count_is_refused_by_name():
     from hmpc.envs import DressingConfig, DressingEnv
     from hmpc.envs.dressing.anthropometry import Anthropometry
@@ -129,3 +155,5 @@ def test_an_arm_of_another_finger_count_is_refused_by_name():
     env = DressingEnv(DressingConfig(participant=Anthropometry(fingers=0)), batch_size=1)
     with pytest.raises(ValueError, match="fingers"):
         env.set_participants([Anthropometry(fingers=2)])
+    with pytest.raises(ValueError, match="finger_wrap"):
+        env.set_participants([Anthropometry(finger_wrap=1.0, fingers=1)])

@@ -48,6 +48,7 @@ def test_shipped_recipes_hold_the_former_flag_defaults():
         "oracle": False,
         "horizons": [1, 20],
         "oracle_steps": 1500,
+        "mpc": "recipes/mpc_paper.yaml",  # the paper's J, as issue 26 judges designs
         "out": "outputs/scenario_check.json",
     }
     assert load_recipe("recipes/decisions.yaml") == {
@@ -87,11 +88,23 @@ def test_check_scenarios_keeps_its_command_line_and_set_is_the_simulator(monkeyp
         1500,
         {"garment": {"friction": 0.5}},
         0,
+        "recipes/mpc_paper.yaml",
     )
     assert json.loads(Path(out).read_text())["catch"] == shares
     args = ["--oracle", "--horizons", "5", "--count", "2", "--out", out, "--jitter-repeats", "1"]
     assert main(["check-scenarios", *args, "--oracle-steps", "60", "--scenarios", "catch"]) == 0
-    assert calls[-1] == ("recipes/participants.yaml", "evaluation", [5], ("catch",), 2, 60, {}, 1)
+    assert calls[-1][:-1] == (
+        "recipes/participants.yaml",
+        "evaluation",
+        [5],
+        ("catch",),
+        2,
+        60,
+        {},
+        1,
+    )
+    assert main(["check-scenarios", "--mpc", "recipes/mpc.yaml", "--out", out]) == 0
+    assert calls[-1][-1] == "recipes/mpc.yaml"
     mine = tmp_path / "mine.yaml"
     mine.write_text(yaml.safe_dump({**load_recipe("recipes/check_scenarios.yaml"), "list": "x"}))
     assert main(["check-scenarios", "--recipe", str(mine), "--out", out]) == 0
@@ -162,3 +175,14 @@ def test_train_reads_its_recipe_over_its_defaults(tmp_path):
     partial.write_text(yaml.safe_dump({"dataset": "d"}))
     with pytest.raises(UserError, match="missing 'kind'"):
         load_recipe(partial, None, recipe_defaults)
+
+
+def test_the_paper_mpc_recipe_is_mpc_yaml_less_hmpcs_additions():
+    """recipes/mpc_paper.yaml: d fixed in the torso frame, no clearance, no stop avoidance;
+    every other key (weights, candidates, timing, safety) is recipes/mpc.yaml's."""
+    paper, ours = load_recipe("recipes/mpc_paper.yaml"), load_recipe("recipes/mpc.yaml")
+    assert paper["cost"] == {**ours["cost"], "direction_frame": "torso"}
+    assert paper["clearance"] is None and paper["stop_avoidance"] is None
+    same = set(ours) - {"cost", "clearance", "stop_avoidance"}
+    assert {k: paper[k] for k in same} == {k: ours[k] for k in same}
+    assert set(paper) == set(ours)

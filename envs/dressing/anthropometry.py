@@ -50,6 +50,11 @@ ANTHROPOMETRY_RANGES: dict[str, tuple[float, float]] = {
 }
 
 
+# Capsules per finger when it wraps round the fist (Anthropometry.finger_wrap > 0): 45 deg
+# each at a wrap of pi, a chord 3.5 mm inside the arc on a 4.6 cm fist.
+FINGER_SEGMENTS = 4
+
+
 @dataclass(frozen=True)
 class Anthropometry:
     """One participant's arm, in metres. ``fist_center`` is the fist's centre in the torso frame."""
@@ -72,6 +77,12 @@ class Anthropometry:
     # sampled.
     fingers: int = 0
     finger_radius: float = 0.011
+    # Radians of the fist's circumference each finger wraps, centred on its front: a knuckle row
+    # that curls round the fist as a real one does, its centreline on the fist's surface (so
+    # the grooves between fingers are finger_radius deep all along, and do not run out at the
+    # fist's sides), in FINGER_SEGMENTS capsules. 0: straight capsules along Y, 0.6 fist_radius
+    # each side, flush with the front.
+    finger_wrap: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fist_half_height) and self.fist_half_height >= 0):
@@ -84,6 +95,10 @@ class Anthropometry:
             )
         if 2 * self.fingers * self.finger_radius > 2 * (self.fist_radius + self.fist_half_height):
             raise ValueError("Anthropometry: the fingers are taller than the fist")
+        if not (0 <= self.finger_wrap <= 1.5 * math.pi):
+            raise ValueError(
+                f"Anthropometry.finger_wrap must lie in [0, 1.5 pi] rad, got {self.finger_wrap}"
+            )
         for name in ANTHROPOMETRY_RANGES:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -123,22 +138,35 @@ class Anthropometry:
         """(name, part, end a, end b, radius) of every collider, fist first."""
         j = self.joints()
         up = torch.tensor([0.0, 0.0, self.fist_half_height], dtype=torch.float64)
-        rho = self.finger_radius
-        half_width = torch.tensor([0.0, 0.6 * self.fist_radius, 0.0], dtype=torch.float64)
-        fingers = []
-        for i in range(self.fingers):  # from the index finger (top) down
-            z = (0.5 * (self.fingers - 1) - i) * 2 * rho
-            c = j["fist"] + torch.tensor([rho - self.fist_radius, 0.0, z], dtype=torch.float64)
-            fingers.append((f"finger_{i}", "fist", c - half_width, c + half_width, rho))
         return [
             ("fist", "fist", j["fist"] - up, j["fist"] + up, self.fist_radius),
-            *fingers,
+            *self._finger_capsules(),
             ("wrist", "forearm", j["fist"], j["mid_forearm"], self.wrist_radius),
             ("forearm", "forearm", j["mid_forearm"], j["elbow"], self.forearm_radius),
             ("elbow", "forearm", j["elbow"], j["elbow"], self.elbow_radius),
             ("upper_arm", "upper_arm", j["elbow"], j["shoulder"], self.upper_arm_radius),
             ("shoulder", "upper_arm", j["shoulder"], j["shoulder"], self.shoulder_radius),
         ]
+
+    def _finger_capsules(self) -> list[tuple[str, str, torch.Tensor, torch.Tensor, float]]:
+        rho, R = self.finger_radius, self.fist_radius
+        fist = self.joints()["fist"]
+        fingers = []
+        for i in range(self.fingers):  # from the index finger (top) down
+            z = (0.5 * (self.fingers - 1) - i) * 2 * rho
+            if self.finger_wrap == 0:
+                c = fist + torch.tensor([rho - R, 0.0, z], dtype=torch.float64)
+                half_width = torch.tensor([0.0, 0.6 * R, 0.0], dtype=torch.float64)
+                fingers.append((f"finger_{i}", "fist", c - half_width, c + half_width, rho))
+                continue
+            # A polyline on the fist's surface, angle 0 at its front (-X).
+            t = torch.linspace(-0.5, 0.5, FINGER_SEGMENTS + 1, dtype=torch.float64)
+            t = t * self.finger_wrap
+            ring = [-R * torch.cos(t), R * torch.sin(t), torch.full_like(t, z)]
+            ends = fist + torch.stack(ring, dim=1)
+            for k in range(FINGER_SEGMENTS):
+                fingers.append((f"finger_{i}_{k}", "fist", ends[k], ends[k + 1], rho))
+        return fingers
 
     def centerline(self) -> torch.Tensor:
         """Polyline (3, 3) from the fist's front tip through the elbow to the shoulder."""

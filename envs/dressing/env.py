@@ -282,12 +282,14 @@ class DressingEnv(EnvBase):
                 f"set_participants needs one participant per env ({self.batch_size[0]}), "
                 f"got {len(participants)}"
             )
-        fingers = self.config.participant.fingers  # fixes the number of arm capsules
+        # The number of arm capsules is fixed per env (DressingConfig.participant's).
+        capsules = len(self.config.participant.capsules())
         for arm in participants:
-            if arm.fingers != fingers:
+            if len(arm.capsules()) != capsules:
                 raise ValueError(
-                    f"a participant with {arm.fingers} fingers in an env of {fingers} (the "
-                    "number of arm capsules is fixed per env: DressingConfig.participant's)"
+                    f"a participant with {len(arm.capsules())} arm capsules (fingers "
+                    f"{arm.fingers}, finger_wrap {arm.finger_wrap}) in an env of {capsules}: "
+                    "every arm of one env has DressingConfig.participant's fingers"
                 )
         self._listed = list(participants)
         for b, arm in enumerate(participants):

@@ -43,7 +43,7 @@ from hmpc.config import UserError
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
-from hmpc.mpc.oracle import OraclePolicy
+from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
 from hmpc.runtime.participants import load_participants
 from hmpc.runtime.rollout import run_row_groups
 
@@ -132,6 +132,10 @@ def straight_pulls(
                 "sim_error": bool(final["sim_error"][b]),
                 "gripper_x_at_stop": round(x, 4),
                 "gripper_z_at_start": round(float(start_z[b]), 4),
+                "fist_jitter_cm": [
+                    round(100 * (a - listed), 2)
+                    for a, listed in zip(arm.fist_center, participants[b].fist_center, strict=True)
+                ],
                 "past_fist_x": round(x - fist_x, 4),
                 "from_elbow_x": round(x - elbow_x, 4),
                 "rise_1_to_10N_cm": round(100 * float(final["travel"][b] - travel_1n[b]), 2),
@@ -162,17 +166,24 @@ def oracle_trials(
     n = len(participants)
     endings = (keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)  # what else ends a trial
     flags = (keys.SUCCESS, keys.SAFETY_STOP, keys.ARM_IN_SLEEVE, REACHED_ELBOW_X, *endings)
-    _, _, final = run_row_groups(
+    _, rollout, final = run_row_groups(
         scenario_config(scenario, env),
         participants,
-        horizons,
-        lambda h, sim, envs: OraclePolicy.from_recipe(mpc, sim, envs, horizon_steps=h),
+        [ControllerSpec("oracle", h) for h in horizons],
+        ControllerFactory(mpc),
         max_steps,
         flags,
         seed=0,
         progress=f"oracle {scenario}" if progress else None,
     )
     peak = final["peak_force"]
+    # Which way the oracle went round a catch: down (the paper's robot), sideways, or up.
+    position = rollout["next", keys.MEASUREMENT][..., keys.POS].double()
+    moved = position - rollout[keys.MEASUREMENT][..., :1, keys.POS].double()
+    moved = torch.where(final["live"][..., None], moved, torch.nan)
+    lowest = moved[..., 2].nan_to_num(torch.inf).amin(-1)
+    highest = moved[..., 2].nan_to_num(-torch.inf).amax(-1)
+    sideways = moved[..., 1].abs().nan_to_num(0.0).amax(-1)
     out: dict[str, Any] = {}
     for i, h in enumerate(horizons):
         rows = slice(i * n, (i + 1) * n)
@@ -190,6 +201,9 @@ def oracle_trials(
                     "arm_in_sleeve": bool(final[keys.ARM_IN_SLEEVE][i * n + b]),
                     **{e: bool(final[e][i * n + b]) for e in endings},
                     "seconds": round(float(final["steps"][i * n + b]) * keys.CONTROL_DT, 2),
+                    "lowest_dz_cm": round(100 * float(lowest[i * n + b]), 1),
+                    "highest_dz_cm": round(100 * float(highest[i * n + b]), 1),
+                    "widest_dy_cm": round(100 * float(sideways[i * n + b]), 1),
                 }
                 for b in range(n)
             ],
@@ -206,11 +220,13 @@ def check_scenarios(
     oracle_steps: int = 1500,
     env: Mapping[str, Any] | None = None,
     jitter_repeats: int = 0,
+    mpc: str | Path = "recipes/mpc_paper.yaml",
 ) -> dict[str, Any]:
     """The scenarios over one participant list (its first ``count``), on the simulator with
     the ``env`` overrides: the straight pulls' rows and the share that behaves (with
     ``jitter_repeats``, that many more pulls per participant with the fist jittered); with
-    ``oracle_horizons``, the oracle's trials (at most ``oracle_steps`` steps) at each of them."""
+    ``oracle_horizons``, the oracle's trials (at most ``oracle_steps`` steps) at each of them,
+    planning with the MPC recipe ``mpc`` (by default the paper's J)."""
     # A `participant` override (e.g. the fist's fingers) applies to every listed arm.
     arm_overrides = (env or {}).get("participant", {})
     try:
@@ -220,7 +236,12 @@ def check_scenarios(
         ]
     except (TypeError, ValueError) as err:
         raise UserError(f"check-scenarios: participant: {err}") from None
-    report: dict[str, Any] = {"participants": f"{path}:{which}", "speed": SPEED, "env": env or {}}
+    report: dict[str, Any] = {
+        "participants": f"{path}:{which}",
+        "speed": SPEED,
+        "env": env or {},
+        "oracle_mpc": str(mpc) if oracle_horizons else None,
+    }
     for scenario in scenarios:
         rows = straight_pulls(scenario, participants, env=env)
         report[scenario] = {**_shares(rows), "rows": rows}
@@ -231,7 +252,7 @@ def check_scenarios(
             report[scenario]["jittered"] = {**_shares(jittered), "rows": jittered}
         if oracle_horizons:
             report[scenario]["oracle"] = oracle_trials(
-                scenario, participants, oracle_horizons, max_steps=oracle_steps, env=env
+                scenario, participants, oracle_horizons, mpc, oracle_steps, env=env
             )
     report["criteria"] = {
         "catch": f"10 N stop before the gripper passes the fist's X + {CATCH_MARGIN} m, "
