@@ -15,6 +15,7 @@ from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.cost import HapticCost
 from hmpc.mpc.oracle import OraclePlanner, OraclePolicy
 from hmpc.mpc.policy import StepController
+from hmpc.runtime.rollout import make_env, run_episodes
 
 RECIPE = yaml.safe_load((Path(__file__).parents[1] / "recipes" / "mpc.yaml").read_text())
 
@@ -111,3 +112,48 @@ def test_oracle_controller_answers_to_the_safety_monitor():
     loaded[:, keys.FORCE] = torch.tensor([12.0, 0.0, 0.0])  # ...until 12 N at the gripper
     assert torch.equal(oracle.step(loaded), torch.zeros(1, 4)) and oracle.stopped.all()
     assert torch.equal(oracle.step(td[keys.MEASUREMENT]), torch.zeros(1, 4))  # latched
+    planned = _count_plans(oracle.policy.planner)
+    for _ in range(18):  # through the next decision (step 20): a halted env is not planned for
+        assert torch.equal(oracle.step(td[keys.MEASUREMENT]), torch.zeros(1, 4))
+    assert oracle.decisions == 2 and planned == []
+
+
+def _count_plans(planner: OraclePlanner) -> list[int]:
+    """The number of envs of every plan ``planner`` makes from now on (a list it appends to)."""
+    batches: list[int] = []
+    plan = planner.plan_from_state
+    planner.plan_from_state = lambda state, participants: (
+        batches.append(len(participants)) or plan(state, participants)
+    )
+    return batches
+
+
+class _EveryRowOracle(OraclePolicy):
+    """The oracle as it was: it planned for every env it drives at every decision."""
+
+    def decide(self, tensordict, state, x, due):
+        return self.plan_now().action
+
+
+def test_oracle_controller_plans_only_for_live_envs_with_the_same_decisions():
+    """Envs whose trial has ended (env 1 starts beyond the env's reach, env 2 beyond the safety
+    monitor's box too) are not planned for after it; env 0's trial is bit-identical to that of
+    the oracle that planned for all three."""
+    cfg = DressingConfig(scenario="full_arm")
+    start = torch.tensor([[0.0, 0.0, 0.0], [0.76, 0.0, 0.3], [0.95, 0.0, 0.3]])
+    rollouts, planned = [], []
+    for kind in (OraclePolicy, _EveryRowOracle):
+        env = make_env(cfg, batch_size=3, seed=0)
+        base = env.base_env
+        start[0] = base.scenario.start_position(base.participants[0], float(base.rim_drop[0]), None)
+        env.base_env.set_start_positions(start)
+        policy = kind.from_recipe(RECIPE, env.base_env, horizon_steps=1)
+        env.append_transform(policy.make_tensordict_primer())
+        batches = _count_plans(policy.planner)
+        rollouts.append(run_episodes(env, policy, 41))
+        planned.append(batches)
+    assert planned == [[3, 1, 1], [3, 3, 3]]
+    new, old = rollouts
+    assert new["next", "done"][1:, 1:].all() and not new["next", "done"][0].any()
+    for key in (keys.ACTION, ("next", keys.MEASUREMENT), ("next", keys.FORCE_MAP)):
+        assert torch.equal(new[key][0], old[key][0])

@@ -9,7 +9,12 @@ stop, gripper-arm collision, divergence, reach) rank last. The recipe's clearanc
 clearance and normal, not the models, so that the oracle differs from the learned MPC only in
 F o G. It is the upper bound for the learned model and the check of whether the cost and the
 candidate set can dress the arm at all.
-:class:`OraclePolicy` runs it with Algorithm 1's timing behind the same safety monitor.
+:class:`OraclePolicy` runs it with Algorithm 1's timing behind the same safety monitor; it plans
+only for the envs whose choice can still matter (not ended, not halted by the monitor).
+
+Its time is the shadow's physics: a decision simulates K x H env steps per env (28 x 20 at
+0.2 s), and loading the clones (``DressingEnv.set_state``) costs about as much as 1-2 of those
+steps per clone (``benchmarks/oracle_decision.py``, ``docs/horizon_effect.md``).
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from tensordict import TensorDict, TensorDictBase
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
-from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
+from hmpc.keys import GRIPPER_COLLISION, HELD_ACTION, OUT_OF_REACH, STOPPED
 from hmpc.mpc.candidates import CandidateSet
 from hmpc.mpc.clearance import ClearanceConstraint
 from hmpc.mpc.cost import HapticCost
@@ -38,14 +43,22 @@ FAILURES = (keys.SAFETY_STOP, keys.SIM_ERROR, GRIPPER_COLLISION, OUT_OF_REACH)
 
 @dataclasses.dataclass
 class OraclePlan:
+    """One oracle decision for B envs and the true rollouts of its K candidates."""
+
     action: torch.Tensor  # (B, 4)
     index: torch.Tensor  # (B,) chosen candidate
     costs: torch.Tensor  # (B, K) J of every candidate
     failed: torch.Tensor  # (B, K) its rollout hit a failure flag (FAILURES)
+    force_map: torch.Tensor  # (B, K, 37) the true force map at t + H, which J scored
+    measurements: torch.Tensor  # (B, K, H, 13) the true x_{t+1..t+H}, as Forecast.measurements
 
 
 class OraclePlanner:
     """Scores K candidates for B envs with one shadow env of batch B * K.
+
+    The shadow is built for ``batch_size`` envs; a state of another batch rebuilds it for that
+    batch (B * K SAPIEN scenes, ~2 ms each): the planner scores any subset of the envs, and each
+    env's plan does not depend on which others share the shadow.
 
     Example:
         >>> import yaml
@@ -73,8 +86,8 @@ class OraclePlanner:
         self.clearance = clearance
         self.k = len(self.candidates)
         self.batch_size = batch_size
-        quiet = dataclasses.replace(config, velocity_noise=0.0)
-        self.shadow = DressingEnv(quiet, batch_size=batch_size * self.k)
+        self.quiet = dataclasses.replace(config, velocity_noise=0.0)
+        self.shadow = DressingEnv(self.quiet, batch_size=batch_size * self.k)
 
     @classmethod
     def from_recipe(
@@ -105,11 +118,12 @@ class OraclePlanner:
     ) -> OraclePlan:
         """The same from a ``DressingEnv.get_state`` of batch ``(B,)`` and its participants."""
         B, K = state.batch_size[0], self.k
-        if B != self.batch_size or len(participants) != B:
+        if len(participants) != B:
             raise ValueError(
-                f"the oracle plans for {self.batch_size} envs, got a state of batch {B} "
-                f"and {len(participants)} participants"
+                f"the oracle got a state of batch {B} and {len(participants)} participants"
             )
+        if self.shadow.batch_size[0] != B * K:
+            self.shadow = DressingEnv(self.quiet, batch_size=B * K)
         clones = state.apply(lambda t: t.repeat_interleave(K, dim=0), batch_size=[B * K])
         self.shadow.set_state(clones, [p for p in participants for _ in range(K)])
         device = self.shadow.device
@@ -117,9 +131,11 @@ class OraclePlanner:
         actions = candidates.repeat(B, 1)  # (B*K, 4), candidate-minor
         td = TensorDict({keys.ACTION: actions}, batch_size=[B * K], device=device)
         failed = torch.zeros(B * K, dtype=torch.bool, device=device)
+        measurements = []
         for _ in range(self.horizon):
             td = self.shadow.step(td)["next"]
             td[keys.ACTION] = actions
+            measurements.append(td[keys.MEASUREMENT])
             for flag in FAILURES:
                 failed |= td[flag][:, 0]
         force_map = td[keys.FORCE_MAP].reshape(B, K, keys.N_TAXELS)
@@ -133,7 +149,8 @@ class OraclePlanner:
         # The simulator knows which candidates end the trial: they rank after all others.
         failed = failed.reshape(B, K)
         index = torch.where(failed & ~failed.all(-1, keepdim=True), torch.inf, costs).argmin(-1)
-        return OraclePlan(candidates[index], index, costs, failed)
+        path = torch.stack(measurements, 1).reshape(B, K, self.horizon, keys.MEAS_DIM)
+        return OraclePlan(candidates[index], index, costs, failed, force_map, path)
 
 
 class OraclePolicy(DecisionPolicy):
@@ -179,9 +196,24 @@ class OraclePolicy(DecisionPolicy):
     def decide(
         self, tensordict: TensorDictBase, state: TensorDict, x: torch.Tensor, due: torch.Tensor
     ) -> torch.Tensor:
-        return self.plan_now().action
+        # Envs whose trial has ended (``done``, where the rollout has it) or that the monitor
+        # halted keep their held action: it is no longer the trial's, and their clones would
+        # cost as much as a live env's.
+        rows = due & ~state[STOPPED][:, 0]
+        done = tensordict.get("done", None)
+        if done is not None:
+            rows &= ~done.reshape(rows.shape)
+        action = state[HELD_ACTION].clone()
+        if rows.any():
+            action[rows] = self.plan_now(rows).action
+        return action
 
-    def plan_now(self) -> OraclePlan:
-        """The oracle's plan for the envs it drives, from their true state now."""
+    def plan_now(self, rows: torch.Tensor | None = None) -> OraclePlan:
+        """The oracle's plan for the envs it drives (those of the (B,) mask ``rows`` among
+        them), from their true state now."""
         state = self.sim.get_state()[self.rows]
-        return self.planner.plan_from_state(state, list(self.sim.participants[self.rows]))
+        participants = list(self.sim.participants[self.rows])
+        if rows is not None:
+            state = state[rows]
+            participants = [p for p, keep in zip(participants, rows.tolist(), strict=True) if keep]
+        return self.planner.plan_from_state(state, participants)
