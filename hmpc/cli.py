@@ -255,6 +255,14 @@ def _render(args: argparse.Namespace) -> None:
         print(path)
 
 
+def _horizon_spread(args: argparse.Namespace) -> None:
+    from hmpc.eval.horizon_spread import horizon_spread_from_recipe
+
+    recipe = _recipe(args)
+    print(horizon_spread_from_recipe(recipe)["markdown"])
+    print(f"horizon_spread.json, .png and .md in {recipe['out_dir']}/")
+
+
 def _sysid(args: argparse.Namespace) -> None:
     from hmpc.sysid.fit import run_sysid
 
@@ -354,6 +362,13 @@ COMMANDS: tuple[Command, ...] = (
         "hmpc render --scenario full_arm --controller mpc --participant 3 --out outputs/render",
         _render_arguments,
         _render,
+    ),
+    Command(
+        "horizon-spread",
+        "each candidate's forecast and true force at H = 1, 5, 20 steps, in closed-loop states",
+        "hmpc horizon-spread recipes/horizon_spread.yaml --set count=2",
+        _recipe_arguments("recipes/horizon_spread.yaml"),
+        _horizon_spread,
     ),
     Command(
         "sysid",
