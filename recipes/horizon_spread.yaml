@@ -19,6 +19,8 @@ regions:                       # name: one trial per arm of the learned MPC at d
     {scenario: full_arm, joint: elbow, driver_horizon_steps: 20, offsets: [0.0, 0.04, 0.08], forces: [5.0]}
   elbow_0.01s:                 # the 0.01 s MPC's own turn (Table I's 0.01 s cell), up to the stop
     {scenario: full_arm, joint: elbow, driver_horizon_steps: 1, offsets: [0.08], forces: [5.0, 8.0, 9.0]}
+  elbow_0.05s:                 # the 0.05 s MPC's (Table I's 0.05 s cell)
+    {scenario: full_arm, joint: elbow, driver_horizon_steps: 5, offsets: [0.08], forces: [5.0, 8.0, 9.0]}
 max_steps: 1000                # per trial: the thresholds are passed by then (or never)
 seed: 0
 env: {}                        # hmpc.envs.DressingConfig overrides (not scenario)

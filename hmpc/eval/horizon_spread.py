@@ -397,6 +397,7 @@ def _state_rows(
                 "criterion": captured.criterion[i],
                 "step": captured.step[i],
                 "gripper_position": [round(float(v), 4) for v in x[i, keys.POS]],
+                "gripper_yaw_rad": round(float(x[i, keys.YAW]), 4),
                 "gripper_force_N": round(float(x[i, keys.FORCE].norm()), 4),
                 "horizons": per_h,
             }
@@ -508,7 +509,7 @@ def plot_spread(report: dict[str, Any], path: Path) -> None:
             row[0].plot(horizons, values, "o-", label=_LABELS[term])
         rest = [summary[str(h)]["progress_and_yaw_spread"]["max_min"] for h in horizons]
         row[0].plot(horizons, rest, "k--", label="progress + yaw terms of J")
-        row[0].set(xscale="log", yscale="symlog", xlabel="H [env steps]", title=region)
+        row[0].set(xscale="log", yscale="log", xlabel="H [env steps]", title=region)
         row[0].set_ylabel("force term w1 (sum|f|)^2: max - min over 28")
         states = [s for s in report["states"] if s["region"] == region]
         for ax, h in zip(row[1:], horizons, strict=True):
