@@ -52,7 +52,7 @@ from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
 from hmpc.mpc.oracle import OraclePlanner
 from hmpc.mpc.planner import FixedSetPlanner
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
-from hmpc.runtime.participants import load_participants
+from hmpc.runtime.participants import tuning_participants
 from hmpc.runtime.rollout import env_config, make_env, run_episodes
 
 matplotlib.use("Agg")
@@ -406,13 +406,8 @@ def _state_rows(
 
 
 def check_horizon_spread_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
-    """The recipe with its checks done: unknown keys, the evaluation list, bad regions."""
+    """The recipe with its checks done: unknown keys, bad horizons or regions."""
     check_keys(recipe, HORIZON_SPREAD_KEYS, "horizon-spread")
-    if recipe["list"] == "evaluation":
-        raise UserError(
-            "horizon-spread: the evaluation participants are held out for Table I; take the "
-            "states on the validation list"
-        )
     horizons = recipe["horizons"]
     if not horizons or any(
         isinstance(h, bool) or not isinstance(h, int) or h < 1 for h in horizons
@@ -440,9 +435,9 @@ def horizon_spread_from_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
     recipe = check_horizon_spread_recipe(recipe)
     torch.set_num_threads(1)
     torch.manual_seed(int(recipe["seed"]))
+    arms = tuning_participants(recipe["participants"], recipe["list"], "horizon-spread")
     mpc = mpc_recipe(recipe["mpc"])
     make = ControllerFactory(mpc, load_model(recipe["checkpoints"]))
-    arms = load_participants(recipe["participants"], recipe["list"])
     if recipe["count"] is not None:
         arms = arms[: int(recipe["count"])]
     candidates = CandidateSet.from_config(mpc["candidates"])

@@ -25,7 +25,7 @@ from hmpc.config import UserError, check_keys
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH
 from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
 from hmpc.mpc.policy import HapticMPCPolicy, load_model, mpc_recipe
-from hmpc.runtime.participants import load_participants
+from hmpc.runtime.participants import tuning_participants
 from hmpc.runtime.rollout import env_config, run_row_groups
 
 SELECT_KEYS = {
@@ -83,11 +83,7 @@ def select_models(recipe: dict[str, Any]) -> dict[str, Any]:
     """Runs the selection of ``recipe`` (``recipes/select.yaml``); returns and writes the report
     (``ranking``: pairs best first, ``scenarios``: per-trial rows, ``markdown``)."""
     check_keys(recipe, SELECT_KEYS, "select config")
-    if recipe["list"] == "evaluation":
-        raise UserError(
-            "select: the evaluation participants are held out for the final table; "
-            "choose models on the validation list"
-        )
+    arms = tuning_participants(recipe["participants"], recipe["list"], "select")
     models = recipe["models"]
     if not isinstance(models, dict) or len(models) < 1:
         raise UserError("select.models must map names to {estimator, predictor} checkpoints")
@@ -97,7 +93,6 @@ def select_models(recipe: dict[str, Any]) -> dict[str, Any]:
     policies = {
         name: ControllerFactory(mpc, load_model(paths))(spec) for name, paths in models.items()
     }
-    arms = load_participants(recipe["participants"], recipe["list"])
     scenarios = {s: closed_loop_rows(s, policies, arms, recipe) for s in recipe["scenarios"]}
     ranking = []
     for name in policies:

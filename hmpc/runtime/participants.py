@@ -21,3 +21,14 @@ def load_participants(path: str | Path, which: str) -> list[Anthropometry]:
         return [Anthropometry(**p) for p in recipe[which]]
     except (TypeError, ValueError) as err:
         raise UserError(f"{path}: {which}: {err}") from None
+
+
+def tuning_participants(path: str | Path, which: str, command: str) -> list[Anthropometry]:
+    """A list to choose or tune on (:func:`load_participants`): ``evaluation`` is refused with a
+    :class:`UserError` naming ``command``, since it is read once, for Table I."""
+    if which == "evaluation":
+        raise UserError(
+            f"{command}: the evaluation participants are held out for Table I; use the "
+            "validation list"
+        )
+    return load_participants(path, which)
