@@ -13,7 +13,7 @@ candidate set can dress the arm at all.
 only for the envs whose choice can still matter (not ended, not halted by the monitor).
 
 Its time is the shadow's physics: a decision simulates K x H env steps per env (28 x 20 at
-0.2 s), and loading the clones (``DressingEnv.set_state``) costs about as much as 1-2 of those
+0.2 s), and loading the clones (``DressingEnv.set_state``) costs about as much as one of those
 steps per clone (``benchmarks/oracle_decision.py``, ``docs/horizon_effect.md``).
 """
 
