@@ -177,13 +177,16 @@ def oracle_trials(
         progress=f"oracle {scenario}" if progress else None,
     )
     peak = final["peak_force"]
-    # Which way the oracle went round a catch: down (the paper's robot), sideways, or up.
+    # Which way the oracle went round a catch: down (the paper's robot), sideways, up, or by
+    # turning the opening.
     position = rollout["next", keys.MEASUREMENT][..., keys.POS].double()
     moved = position - rollout[keys.MEASUREMENT][..., :1, keys.POS].double()
     moved = torch.where(final["live"][..., None], moved, torch.nan)
     lowest = moved[..., 2].nan_to_num(torch.inf).amin(-1)
     highest = moved[..., 2].nan_to_num(-torch.inf).amax(-1)
     sideways = moved[..., 1].abs().nan_to_num(0.0).amax(-1)
+    yaw = rollout["next", keys.MEASUREMENT][..., keys.YAW][..., 0].double()
+    turned = torch.where(final["live"], yaw.abs(), 0.0).amax(-1)
     out: dict[str, Any] = {}
     for i, h in enumerate(horizons):
         rows = slice(i * n, (i + 1) * n)
@@ -204,6 +207,7 @@ def oracle_trials(
                     "lowest_dz_cm": round(100 * float(lowest[i * n + b]), 1),
                     "highest_dz_cm": round(100 * float(highest[i * n + b]), 1),
                     "widest_dy_cm": round(100 * float(sideways[i * n + b]), 1),
+                    "widest_yaw_rad": round(float(turned[i * n + b]), 2),
                 }
                 for b in range(n)
             ],
