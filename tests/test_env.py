@@ -495,3 +495,27 @@ def test_state_round_trip_clones_a_trial():
         assert torch.equal(ta[keys.FORCE_MAP], tb[keys.FORCE_MAP])
     with pytest.raises(ValueError, match="batch size"):
         b.set_state(a.get_state()[:1], list(a.participants))
+
+
+def test_set_participants_rereads_only_the_changed_arms_and_matches_a_fresh_env():
+    """An oracle loads 28 clones per decision with the same arms: only a changed arm is
+    rebuilt, and the colliders and taxels the solver sees are those of an env built with the
+    new arms from the start."""
+    from hmpc.envs.dressing.anthropometry import Anthropometry
+
+    arms = [Anthropometry(), Anthropometry(fist_radius=0.05, forearm_length=0.3)]
+    env = DressingEnv(DressingConfig(), batch_size=2, seed=0)
+    env.set_participants(arms)
+    rebuilt = []
+    for scene in env.scenes:
+        build = scene.build_arm
+        scene.build_arm = lambda arm, build=build: (rebuilt.append(arm), build(arm))
+    moved = Anthropometry(fist_center=(0.01, 0.0, -0.01))
+    env.set_participants([arms[0], moved])
+    assert rebuilt == [moved]
+    fresh = DressingEnv(DressingConfig(), batch_size=2, seed=0)
+    fresh.set_participants([arms[0], moved])
+    for name in ("a", "b", "radius"):
+        assert torch.equal(getattr(env._colliders, name), getattr(fresh._colliders, name))
+    assert torch.equal(env._taxels, fresh._taxels)
+    assert torch.equal(env._elbow_x, fresh._elbow_x)

@@ -292,11 +292,15 @@ class DressingEnv(EnvBase):
                     "every arm of one env has DressingConfig.participant's fingers"
                 )
         self._listed = list(participants)
-        for b, arm in enumerate(participants):
-            if arm != self.participants[b]:
-                self.participants[b] = arm
-                self.scenes[b].build_arm(arm)
-        self._load_arms(torch.ones(self.batch_size[0], dtype=torch.bool))
+        # Only a changed arm is rebuilt and re-read: an oracle loads 28 clones' states per
+        # decision, nearly all of the same arms (re-reading them was ~45 % of a 1-step plan).
+        changed = torch.tensor(
+            [arm != now for arm, now in zip(participants, self.participants, strict=True)]
+        )
+        for b in torch.nonzero(changed).flatten().tolist():
+            self.participants[b] = participants[b]
+            self.scenes[b].build_arm(participants[b])
+        self._load_arms(changed)
 
     def set_start_positions(self, positions: torch.Tensor | None) -> None:
         """From the next reset on, env b starts at gripper position ``positions[b]`` (torso
