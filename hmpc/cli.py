@@ -21,7 +21,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from hmpc.config import UserError, check_keys, load_recipe, nest_overrides, parse_overrides
+from hmpc.config import UserError, load_recipe, nest_overrides, parse_overrides
 
 
 @dataclass(frozen=True)
@@ -155,12 +155,6 @@ def _decisions(args: argparse.Namespace) -> None:
     print(json.dumps(decisions_from_recipe(recipe), indent=1))
 
 
-_CHECK_SCENARIOS_FLAGS = (
-    "participants", "list", "out", "scenarios", "count", "oracle", "horizons", "oracle_steps",
-    "jitter_repeats", "mpc",
-)  # fmt: skip
-
-
 def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("participants", nargs="?", help="participants file")
     parser.add_argument(
@@ -191,30 +185,12 @@ def _check_scenarios_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _check_scenarios(args: argparse.Namespace) -> None:
-    from hmpc.eval.scenario_check import check_scenarios
+    from hmpc.eval.scenario_check import CHECK_SCENARIOS_KEYS, check_scenarios_from_recipe
 
-    recipe = load_recipe(args.recipe, _given(args, _CHECK_SCENARIOS_FLAGS))  # --set: simulator
-    check_keys(recipe, set(_CHECK_SCENARIOS_FLAGS), "check-scenarios")
-    count = recipe["count"]
-    bad_count = count is not None and count < 1
-    scenarios = recipe["scenarios"]
-    if not set(scenarios) <= {"catch", "full_arm"} or bad_count or recipe["jitter_repeats"] < 0:
-        raise UserError(
-            "check-scenarios: --scenarios of catch, full_arm; --count >= 1; --jitter-repeats >= 0"
-        )
-    report = check_scenarios(
-        recipe["participants"],
-        recipe["list"],
-        recipe["horizons"] if recipe["oracle"] else None,
-        tuple(scenarios),
-        count,
-        recipe["oracle_steps"],
-        nest_overrides(parse_overrides(args.set)),
-        recipe["jitter_repeats"],
-        recipe["mpc"],
-    )
-    _write_json(recipe["out"], report)
-    for scenario in scenarios:
+    # Every key of the recipe is a flag of its name; --set here overrides the simulator.
+    recipe = load_recipe(args.recipe, _given(args, sorted(CHECK_SCENARIOS_KEYS)))
+    report = check_scenarios_from_recipe(recipe, nest_overrides(parse_overrides(args.set)))
+    for scenario in recipe["scenarios"]:
         row = report[scenario]
         print(
             f"{scenario}: {row['as_in_the_paper']:.0%} of {recipe['list']} as in the paper, "

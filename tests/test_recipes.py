@@ -147,7 +147,7 @@ def test_evaluate_reads_its_recipe(monkeypatch, tmp_path):
         (["evaluate", "--estimator", E], "evaluate: no dataset"),
         (["decisions", "--driver", "a"], "decisions: no models to score"),
         (["decisions", "--model", f"a={E},{P}"], "decisions: no driver"),
-        (["check-scenarios", "--count", "0"], "--count >= 1"),
+        (["check-scenarios", "--count", "0"], "count >= 1 or null"),
     ],
 )
 def test_recipe_mistakes_are_named(capsys, argv, expected):

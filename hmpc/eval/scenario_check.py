@@ -32,6 +32,7 @@ with Table I's fist jitter (+-1 cm per axis).
 from __future__ import annotations
 
 import dataclasses
+import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -39,7 +40,7 @@ from typing import Any
 import torch
 
 from hmpc import keys
-from hmpc.config import UserError
+from hmpc.config import UserError, check_keys
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
@@ -267,6 +268,41 @@ def check_scenarios(
     return report
 
 
+CHECK_SCENARIOS_KEYS = {
+    "participants", "list", "out", "scenarios", "count", "oracle", "horizons", "oracle_steps",
+    "jitter_repeats", "mpc",
+}  # fmt: skip
+
+
+def check_scenarios_from_recipe(
+    recipe: Mapping[str, Any], env: Mapping[str, Any] | None = None
+) -> dict[str, Any]:
+    """``hmpc check-scenarios``: :func:`check_scenarios` of a ``recipes/check_scenarios.yaml``
+    recipe on the simulator with the ``env`` overrides, written to its ``out``; returns the
+    report. An unknown key or a bad value is a :class:`UserError` naming it."""
+    check_keys(recipe, CHECK_SCENARIOS_KEYS, "check-scenarios")
+    count, scenarios = recipe["count"], recipe["scenarios"]
+    if not set(scenarios) <= {"catch", "full_arm"} or (count is not None and count < 1):
+        raise UserError("check-scenarios: scenarios of catch, full_arm; count >= 1 or null")
+    if recipe["jitter_repeats"] < 0:
+        raise UserError("check-scenarios: jitter_repeats must be >= 0")
+    report = check_scenarios(
+        recipe["participants"],
+        recipe["list"],
+        recipe["horizons"] if recipe["oracle"] else None,
+        tuple(scenarios),
+        count,
+        recipe["oracle_steps"],
+        env,
+        recipe["jitter_repeats"],
+        recipe["mpc"],
+    )
+    out = Path(recipe["out"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(json.dumps(report, indent=1))
+    return report
+
+
 def _shares(rows: list[dict[str, Any]]) -> dict[str, float]:
     n = len(rows)
     return {
@@ -275,4 +311,10 @@ def _shares(rows: list[dict[str, Any]]) -> dict[str, float]:
     }
 
 
-__all__ = ["check_scenarios", "oracle_trials", "scenario_config", "straight_pulls"]
+__all__ = [
+    "check_scenarios",
+    "check_scenarios_from_recipe",
+    "oracle_trials",
+    "scenario_config",
+    "straight_pulls",
+]
