@@ -19,7 +19,6 @@ import json
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 
 from hmpc.config import UserError, load_recipe, nest_overrides, parse_overrides
 
@@ -61,11 +60,6 @@ def _given(args: argparse.Namespace, flags: tuple[str, ...]) -> dict:
 def _recipe(args: argparse.Namespace, flags: tuple[str, ...] = ()) -> dict:
     """The command's recipe with the ``flags`` given and its ``--set`` overrides."""
     return load_recipe(args.recipe, {**_given(args, flags), **parse_overrides(args.set)})
-
-
-def _write_json(path: str, report: dict) -> None:
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(json.dumps(report, indent=1))
 
 
 def _collect(args: argparse.Namespace) -> None:

@@ -31,6 +31,7 @@ Example:
 from __future__ import annotations
 
 import copy
+import json
 import re
 from collections.abc import Callable, Mapping
 from pathlib import Path
@@ -75,6 +76,14 @@ def read_yaml(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise UserError(f"{path}: a recipe must be a mapping, got {type(data).__name__}")
     return data
+
+
+def write_json(path: str | Path, report: Mapping[str, Any]) -> Path:
+    """Writes a command's report as indented JSON, creating its folder; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(report, indent=1))
+    return path
 
 
 def resolve_references(recipe: dict[str, Any], where: str = "recipe") -> dict[str, Any]:

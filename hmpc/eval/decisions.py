@@ -24,7 +24,6 @@ Example:
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,7 @@ from tensordict.nn import TensorDictModuleBase
 from torch import nn
 
 from hmpc import keys
-from hmpc.config import UserError, check_keys
+from hmpc.config import UserError, check_keys, write_json
 from hmpc.envs import DressingConfig
 from hmpc.mpc.controllers import ControllerFactory, ControllerSpec
 from hmpc.mpc.oracle import OraclePolicy
@@ -139,9 +138,7 @@ def decisions_from_recipe(recipe: dict[str, Any]) -> dict:
         recipe["seed"],
         recipe["horizon_steps"],
     )
-    out = Path(recipe["out"])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=1))
+    write_json(recipe["out"], report)
     return report
 
 

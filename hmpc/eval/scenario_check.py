@@ -32,7 +32,6 @@ with Table I's fist jitter (+-1 cm per axis).
 from __future__ import annotations
 
 import dataclasses
-import json
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -40,7 +39,7 @@ from typing import Any
 import torch
 
 from hmpc import keys
-from hmpc.config import UserError, check_keys
+from hmpc.config import UserError, check_keys, write_json
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import Anthropometry
 from hmpc.keys import GRIPPER_COLLISION, OUT_OF_REACH, REACHED_ELBOW_X
@@ -297,9 +296,7 @@ def check_scenarios_from_recipe(
         recipe["jitter_repeats"],
         recipe["mpc"],
     )
-    out = Path(recipe["out"])
-    out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(report, indent=1))
+    write_json(recipe["out"], report)
     return report
 
 
