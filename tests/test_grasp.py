@@ -146,6 +146,8 @@ def test_wrapped_fingers_curl_round_the_fist_with_grooves_all_along():
     assert float(angles.max()) == pytest.approx(math.pi / 2)
     with pytest.raises(ValueError, match="finger_wrap"):
         Anthropometry(fingers=2, finger_wrap=-0.1)
+    for other in (arm, Anthropometry(), Anthropometry(fingers=3)):
+        assert other.n_capsules == len(other.capsules())
 
 
 def test_an_arm_of_another_finger_count_is_refused_by_name():

@@ -148,6 +148,11 @@ class Anthropometry:
             ("shoulder", "upper_arm", j["shoulder"], j["shoulder"], self.shoulder_radius),
         ]
 
+    @property
+    def n_capsules(self) -> int:
+        """``len(self.capsules())``, without building them: fixed per env."""
+        return 6 + self.fingers * (FINGER_SEGMENTS if self.finger_wrap else 1)
+
     def _finger_capsules(self) -> list[tuple[str, str, torch.Tensor, torch.Tensor, float]]:
         rho, R = self.finger_radius, self.fist_radius
         fist = self.joints()["fist"]

@@ -283,11 +283,11 @@ class DressingEnv(EnvBase):
                 f"got {len(participants)}"
             )
         # The number of arm capsules is fixed per env (DressingConfig.participant's).
-        capsules = len(self.config.participant.capsules())
+        capsules = self.config.participant.n_capsules
         for arm in participants:
-            if len(arm.capsules()) != capsules:
+            if arm.n_capsules != capsules:
                 raise ValueError(
-                    f"a participant with {len(arm.capsules())} arm capsules (fingers "
+                    f"a participant with {arm.n_capsules} arm capsules (fingers "
                     f"{arm.fingers}, finger_wrap {arm.finger_wrap}) in an env of {capsules}: "
                     "every arm of one env has DressingConfig.participant's fingers"
                 )
