@@ -10,7 +10,10 @@ Every ``hmpc`` command reads its recipe with :func:`load_recipe` (``hmpc/cli.py`
   recipe as ``defaults``: the file's keys update it (an unknown one is an error that names it)
   and the keys it leaves out keep their defaults.
 - **Overrides.** ``--set a.b=value`` (:func:`parse_overrides`) sets an existing key; a key the
-  recipe does not have is an error that names it (:func:`apply_overrides`).
+  recipe does not have is an error that names it (:func:`apply_overrides`). The exception is
+  an ``env`` section (:data:`OPEN_SECTIONS`): it holds ``DressingConfig`` overrides, which
+  ``DressingConfig.from_dict`` checks by name, so ``--set env.garment.friction=0.5`` may add
+  keys there.
 
 Mistakes in what a user gives (a file, a key, a value) raise :class:`UserError`; the ``hmpc``
 command prints its one-line message and exits with status 2.
@@ -134,18 +137,28 @@ def nest_overrides(overrides: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
+# Top-level sections whose keys the object they configure checks (DressingConfig.from_dict):
+# an override may add keys inside them.
+OPEN_SECTIONS = ("env",)
+
+
 def apply_overrides(
     recipe: dict[str, Any], overrides: Mapping[str, Any], where: str = "recipe"
 ) -> dict[str, Any]:
     """Sets dotted keys in a nested recipe (a mapping value updates a section); every key must
-    already exist in the recipe."""
+    already exist in the recipe, except inside an :data:`OPEN_SECTIONS` section."""
     for dotted, value in overrides.items():
         node = recipe
         *parents, leaf = dotted.split(".")
-        for part in parents:
+        open_section = bool(parents) and parents[0] in OPEN_SECTIONS
+        for i, part in enumerate(parents):
+            if open_section and i > 0 and part not in node:
+                node[part] = {}
             if not isinstance(node.get(part), dict):
                 raise UserError(f"{where}: unknown key {dotted!r}")
             node = node[part]
+        if open_section and leaf not in node:
+            node[leaf] = {} if isinstance(value, Mapping) else value
         if leaf not in node:
             raise UserError(f"{where}: unknown key {dotted!r}")
         if isinstance(value, Mapping) and isinstance(node[leaf], dict):

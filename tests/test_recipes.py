@@ -186,3 +186,22 @@ def test_the_paper_mpc_recipe_is_mpc_yaml_less_hmpcs_additions():
     same = set(ours) - {"cost", "clearance", "stop_avoidance"}
     assert {k: paper[k] for k in same} == {k: ours[k] for k in same}
     assert set(paper) == set(ours)
+
+
+def test_set_may_add_simulator_keys_to_an_env_section_which_the_simulator_checks():
+    """`env` holds DressingConfig overrides: --set may add keys there (DressingConfig names a
+    wrong one); anywhere else a key the recipe lacks is an error that names it."""
+    from hmpc.config import parse_overrides
+    from hmpc.envs import DressingConfig
+
+    recipe = load_recipe(
+        "recipes/render.yaml",
+        parse_overrides(["env.garment.friction=0.5", "env.participant={fingers: 2}"]),
+    )
+    assert recipe["env"] == {"garment": {"friction": 0.5}, "participant": {"fingers": 2}}
+    assert DressingConfig.from_dict(recipe["env"]).garment.friction == 0.5
+    typo = load_recipe("recipes/render.yaml", {"env.garment.fricton": 0.5})["env"]
+    with pytest.raises((TypeError, ValueError), match="fricton"):
+        DressingConfig.from_dict(typo)
+    with pytest.raises(UserError, match="unknown key 'seeds.x'"):
+        load_recipe("recipes/render.yaml", {"seeds.x": 1})
