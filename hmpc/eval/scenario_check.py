@@ -13,14 +13,16 @@ travel from the garment's first touch of the arm to |F| = 1 N (the slack a catch
 it loads; a 0.2 s horizon sees 2 cm ahead) and while |F| rises from 1 N to 10 N, and the edge
 strain (p99 and max over the edges, the largest of each over every step up to the stop).
 
-With ``--oracle``, the oracle (the paper's cost and candidates scored on the true simulator,
-:mod:`hmpc.mpc.oracle`) runs each scenario for every participant at each horizon: a catch that
-the straight line cannot avoid should be avoidable with 0.2 s of foresight (paper: 97.5 %) and
-hardly with 0.01 s (6.25 %).
+With ``--oracle``, the oracle (candidates scored on the true simulator, :mod:`hmpc.mpc.oracle`,
+by default with the paper's J exactly: ``recipes/mpc_paper.yaml``) runs each scenario for every
+participant at each horizon: a catch that the straight line cannot avoid should be avoidable
+with 0.2 s of foresight (paper: 97.5 %) and hardly with 0.01 s (6.25 %). Each oracle row says
+which way the gripper went from its start (lowest and highest dz, widest |dy|, widest |yaw|).
 
     hmpc check-scenarios [recipes/participants.yaml] [--list evaluation] [--out FILE]
                          [--scenarios catch full_arm] [--count N] [--jitter-repeats N]
-                         [--oracle] [--horizons 1 20] [--oracle-steps 1500]
+                         [--oracle] [--horizons 1 20] [--oracle-steps 1500] [--mpc RECIPE]
+                         [--recipe recipes/check_scenarios.yaml]
                          [--set garment.grasp_pad_stiffness=100 ...]
 
 ``--set`` overrides the simulator (`hmpc.envs.DressingConfig` keys, as a recipe's ``env:``
