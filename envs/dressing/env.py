@@ -333,7 +333,7 @@ class DressingEnv(EnvBase):
     def _load_arms(self, mask: torch.Tensor) -> None:
         """Reads each masked env's colliders and taxels from its SAPIEN scene."""
         if not hasattr(self, "_colliders"):
-            B, C = self.batch_size[0], len(self.config.participant.capsules())
+            B, C = self.batch_size[0], self.config.participant.n_capsules
             z = lambda *s: torch.zeros(B, *s, device=self.device)  # noqa: E731
             self._colliders = Colliders(z(C, 3), z(C, 3), z(C))
             self._taxels, self._centerline = z(keys.N_TAXELS, 3), z(3, 3)
