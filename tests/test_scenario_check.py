@@ -55,6 +55,9 @@ def test_the_oracle_check_reports_each_horizon_and_participant():
         assert row["success"] == 0.0  # 3 steps reach no elbow
         for p in row["per_participant"]:  # and nothing else ended them
             assert not (p["sim_error"] or p["gripper_collision"] or p["out_of_reach"])
+            # Which way it went from its start: 3 steps at <= 0.1 m/s and 0.02 rad per step.
+            assert -0.1 <= p["lowest_dz_cm"] <= 0 <= p["highest_dz_cm"] <= 0.1
+            assert 0 <= p["widest_dy_cm"] <= 0.1 and 0 <= p["widest_yaw_rad"] <= 0.07
 
 
 def test_an_unknown_scenario_or_count_is_a_user_error(tmp_path):
@@ -89,6 +92,12 @@ def test_jittered_pulls_move_each_fist_and_keep_its_start():
     )
     shifts = [m["past_fist_x"] - s["past_fist_x"] for m, s in zip(moved, still, strict=True)]
     assert all(0 < abs(d) <= 0.01 for d in shifts)
+    # Each row names its fist's jitter: the same shift along X, none without jitter.
+    assert [m["fist_jitter_cm"][0] for m in moved] == pytest.approx(
+        [-100 * d for d in shifts], abs=0.011
+    )
+    assert all(r["fist_jitter_cm"] == [0.0, 0.0, 0.0] for r in still)
+    assert all(max(map(abs, m["fist_jitter_cm"])) <= 1.0 for m in moved)
 
 
 def test_a_participant_override_applies_to_every_listed_arm(tmp_path):
