@@ -1,7 +1,7 @@
 # Table I of the paper in simulation: `hmpc table1 recipes/table1.yaml` (resumable: a rerun
 # skips the chunks already in out_dir/chunks/). The paper: 10 participants x 2 scenarios x
 # 3 horizons x 8 trials = 480 trials of the learned MPC.
-mpc: recipes/mpc.yaml          # cost, candidates, planner settings, safety monitor
+mpc: recipes/mpc.yaml          # the `hmpc` rows' controller: cost, candidates, planners, safety
 checkpoints:                   # F and G (the shipped pair)
   estimator: checkpoints/estimator.pt
   predictor: checkpoints/predictor.pt
@@ -19,6 +19,11 @@ rows:                          # the table's controllers; [] or false leaves one
   cem: [20]                    # torchrl's CEM on the same model env (mpc.yaml's cem section)
   mppi: [20]                   # torchrl's MPPI (mpc.yaml's mppi section)
   straight_line: true          # the paper's baseline, 0.1 m/s along +X
+row_sets:                      # more sets of rows beside `rows`, each with its own MPC recipe;
+                               # their row names carry the set's name; {}: the hmpc rows only
+  paper:                       # the paper's controller exactly: d along +X in the torso frame,
+    mpc: recipes/mpc_paper.yaml  # no clearance, no stop avoidance (table1.md lists what each adds)
+    rows: {mpc: [1, 5, 20], oracle: [1, 5, 20]}
 max_steps: 1500                # 15 s per trial at most
 batch_size: 48                 # envs simulated together: the (row, trial) grid is cut into
                                # chunks of at most this many, each saved when done

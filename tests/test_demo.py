@@ -33,7 +33,7 @@ def test_demo_runs_on_the_shipped_checkpoint(tmp_path, monkeypatch, capsys):
     for setting in ("participants.count=1", "max_steps=60", "scenarios=[catch]"):
         argv += ["--set", setting]
     assert main(argv) == 0
-    assert "| catch | MPC 0.20 s |" in capsys.readouterr().out
+    assert "| catch | hmpc | MPC 0.20 s |" in capsys.readouterr().out
     saved = json.loads((tmp_path / "results.json").read_text())
     assert [r["controller"] for r in saved["summary"]] == [
         "MPC 0.01 s",

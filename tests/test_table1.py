@@ -44,6 +44,10 @@ def _recipe(tmp_path: Path, **overrides) -> dict:
         ("pose_jitter", 0.2, "pose_jitter"),
         ("env.pose_jitter", 0.01, "env.pose_jitter"),
         ("participants.count", 11, "count"),
+        ("row_sets.hmpc", {"mpc": "recipes/mpc.yaml", "rows": {"mpc": [1]}}, "other than"),
+        ("row_sets.paper.rows", {"lqr": [1]}, r"row_sets\.paper\.rows: unknown row kind"),
+        ("row_sets.paper", {"rows": {"mpc": [1]}}, "needs exactly"),
+        ("row_sets.paper.mpc", "recipes/missing.yaml", "missing.yaml"),
     ],
 )
 def test_recipe_mistakes_are_user_errors(tmp_path, key, value, message):
@@ -73,13 +77,16 @@ def test_chunks_cover_every_cell_once_within_the_batch(rows, slots, batch):
     assert sorted(cells) == [(r, s) for r in range(rows) for s in range(slots)]
 
 
-def _trials(scenario: str, controller: str, kind: str, h: float | None, wins: list[int]):
+def _trials(
+    scenario: str, controller: str, kind: str, h: float | None, wins: list[int], row_set="hmpc"
+):
     """Two trials per participant; participant p succeeds in ``wins[p]`` of them."""
     return [
         {
             "scenario": scenario,
             "controller": controller,
             "kind": kind,
+            "row_set": row_set,
             "horizon_s": h,
             "participant": p,
             "trial": t,
@@ -105,6 +112,8 @@ def test_table_and_targets_from_synthetic_rows():
         + _trials("full_arm", "oracle 0.01 s", "oracle", 0.01, [0, 0, 0, 0, 0])
         + _trials("catch", "MPC 0.20 s", "mpc", 0.2, [2, 2, 2, 2, 2])
         + _trials("catch", "straight line", "straight_line", None, [0, 0, 0, 0, 0])
+        + _trials("full_arm", "MPC 0.20 s (paper)", "mpc", 0.2, [2, 2, 2, 2, 2], "paper")
+        + _trials("full_arm", "oracle 0.20 s (paper)", "oracle", 0.2, [2, 2, 2, 2, 1], "paper")
     )
     summary = summarize(trials)
     row = summary[1]
@@ -124,9 +133,19 @@ def test_table_and_targets_from_synthetic_rows():
     above = targets["full_arm: MPC 0.01 s within 5 points of the oracle 0.01 s"]
     assert above["value"] == pytest.approx(0.1) and above["met"] is False  # either side
 
-    md = format_markdown(summary, check_targets(summary), ["header line"])
-    assert "| full_arm | MPC 0.01 s | 10.0 % | 1.25 % | 0.0 %–50.0 % (20.0 %) |" in md
-    assert "| catch | straight line | 0.0 % | – |" in md
+    # A named row set's targets are its own: its learned rows against its oracle.
+    paper = targets["full_arm: MPC 0.20 s (paper) within 5 points of the oracle 0.20 s (paper)"]
+    assert paper["value"] == pytest.approx(0.1) and paper["met"] is False
+    assert targets["full_arm: MPC 0.20 s (paper) success >= 95%"]["met"] is True
+    assert targets["catch: MPC 0.20 s (paper) success >= 95%"]["met"] is None
+
+    additions = {"hmpc": ["clearance constraint (3 cm)"], "paper": []}
+    md = format_markdown(summary, check_targets(summary), ["header line"], additions)
+    assert "| full_arm | hmpc | MPC 0.01 s | 10.0 % | 1.25 % | 0.0 %–50.0 % (20.0 %) |" in md
+    assert "| catch | hmpc | straight line | 0.0 % | – |" in md
+    assert "| full_arm | paper | MPC 0.20 s (paper) | 100.0 % | 98.75 % |" in md
+    assert "- row set `paper`, additions to the paper's J and monitor: none" in md
+    assert "- row set `hmpc`, additions to the paper's J and monitor: clearance" in md
     assert "- full_arm: MPC 0.20 s success >= 95%: 90.0 %: NOT met" in md
     assert "- catch: MPC 0.01 s success <= 30%: not measured (row not run)" in md
     assert "within 5 points of the oracle 0.20 s: -10.0 points: NOT met" in md
@@ -153,6 +172,7 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys, mon
         "max_steps": 30,
         "scenarios": ["catch"],
         "rows": {"mpc": [1, 20], "oracle": [1], "cem": [5], "mppi": [], "straight_line": True},
+        "row_sets.paper.rows": {"mpc": [], "oracle": [20]},  # merged into the paper set
         "batch_size": 2,
     }
     straight = {"recipe": "recipes/render.yaml", "controller": "straight_line", "horizon_steps": 20}
@@ -162,14 +182,29 @@ def test_tiny_table1_runs_resumes_and_refuses_stale_chunks(tmp_path, capsys, mon
     assert "catch_straight_line_p0.gif" in pictures
     assert any(name.startswith("catch_straight_line_p0_t") for name in pictures)  # key frames
     names = [r["controller"] for r in report["summary"]]
-    assert names == ["MPC 0.01 s", "MPC 0.20 s", "oracle 0.01 s", "CEM 0.05 s", "straight line"]
-    assert report["chunks"] == report["chunks_run"] == 3  # 5 rows, 2 envs at a time
+    assert names == [
+        "MPC 0.01 s",
+        "MPC 0.20 s",
+        "oracle 0.01 s",
+        "CEM 0.05 s",
+        "straight line",
+        "oracle 0.20 s (paper)",
+    ]
+    assert report["chunks"] == report["chunks_run"] == 3  # 6 rows, 2 envs at a time
     saved = json.loads((tmp_path / "results.json").read_text())
-    assert len(saved["trials"]) == 5 and saved["wall_s"] > 0
+    assert len(saved["trials"]) == 6 and saved["wall_s"] > 0
+    md = (tmp_path / "table1.md").read_text()
+    assert "- row set `paper`, additions to the paper's J and monitor: none" in md
+    assert {Path(p).name for p in saved["plots"]} == {
+        "paths_catch.png",
+        "force_catch.png",
+        "paths_catch_paper.png",
+        "force_catch_paper.png",
+    }
     for t in saved["trials"]:
         assert 0 < t["duration_s"] <= 0.3 and t["participant"] == 0
         assert 0.0 <= t["peak_force_N"] < 20.0 and max(map(abs, t["fist_offset_m"])) <= 0.01
-    assert "| catch | MPC 0.20 s |" in (tmp_path / "table1.md").read_text()
+    assert "| catch | hmpc | MPC 0.20 s |" in (tmp_path / "table1.md").read_text()
     for plot in saved["plots"]:
         assert Path(plot).stat().st_size > 10_000
 

@@ -10,9 +10,14 @@ resumption, whichever backend made the chunk). Trials
 differ by the env's velocity noise and a per-trial jitter of the participant's fist
 (``pose_jitter``; the start pose stays that of the listed arm).
 
+Row sets: the recipe's own ``mpc`` and ``rows`` are the table's set (``hmpc``); ``row_sets``
+adds sets beside it, each its own MPC recipe and rows (``recipes/table1.yaml``: ``paper``, the
+paper's J exactly, ``recipes/mpc_paper.yaml``), whose row names carry the set's name
+(``MPC 0.20 s (paper)``). Every row set's rows share the table's trials, arms and seeds.
+
 Outputs (:mod:`hmpc.eval.table1_report`): ``table1.md`` (success beside the paper's, forces,
-stops, spread across participants, the issue's targets), ``results.json`` (one row per trial)
-and the paths and force plots.
+stops, spread across participants, what each set adds to the paper's controller, the issue's
+targets per set), ``results.json`` (one row per trial) and the paths and force plots per set.
 
     hmpc table1 recipes/table1.yaml [--set trials=2]
 """
@@ -59,9 +64,13 @@ TABLE1_KEYS = {
     "progress",
     "env",
     "render",
+    "row_sets",
 }
-OPTIONAL_KEYS = {"backend", "ray"}  # absent: the process backend (hmpc.runtime.backend)
+# Absent: the process backend (hmpc.runtime.backend); no row set beside the table's own.
+OPTIONAL_KEYS = {"backend", "ray", "row_sets"}
 RENDER_KEYS = {"recipe", "controller", "horizon_steps", "participant"}
+ROW_SET_KEYS = {"mpc", "rows"}
+MAIN_SET = "hmpc"  # the name of the rows of the recipe's own ``mpc`` and ``rows``
 PARTICIPANT_KEYS = {"file", "list", "count"}
 # Row kinds with horizons (env steps), and their labels in the table.
 SCENARIOS = ("full_arm", "catch")
@@ -75,40 +84,96 @@ def _positive_int(value: Any, where: str) -> int:
     return value
 
 
-def table_rows(rows: dict[str, Any]) -> list[ControllerSpec]:
-    """The rows (controllers) named by a recipe's ``rows`` section, in table order.
+def table_rows(
+    rows: dict[str, Any], row_set: str | None = None, where: str = "table1.rows"
+) -> list[ControllerSpec]:
+    """The rows (controllers) named by a ``rows`` section, in table order, of ``row_set``.
 
     Example:
         >>> [r.name for r in table_rows({"mpc": [1, 20], "oracle": [20], "straight_line": True})]
         ['MPC 0.01 s', 'MPC 0.20 s', 'oracle 0.20 s', 'straight line']
+        >>> [r.name for r in table_rows({"oracle": [5]}, "paper")]
+        ['oracle 0.05 s (paper)']
     """
     if not isinstance(rows, dict):
-        raise UserError(
-            f"table1.rows must be a mapping of {sorted(CONTROLLER_KINDS)}, got {rows!r}"
-        )
+        raise UserError(f"{where} must be a mapping of {sorted(CONTROLLER_KINDS)}, got {rows!r}")
     unknown = set(rows) - set(CONTROLLER_KINDS)
     if unknown:
         raise UserError(
-            f"table1.rows: unknown row kind(s) {sorted(unknown)}; use {sorted(CONTROLLER_KINDS)}"
+            f"{where}: unknown row kind(s) {sorted(unknown)}; use {sorted(CONTROLLER_KINDS)}"
         )
     out = []
     for kind in PLANNING_KINDS:
         horizons = rows.get(kind) or []
         if not isinstance(horizons, list):
-            raise UserError(f"table1.rows.{kind} must be a list of horizons, got {horizons!r}")
+            raise UserError(f"{where}.{kind} must be a list of horizons, got {horizons!r}")
         if len(set(horizons)) != len(horizons):
-            raise UserError(f"table1.rows.{kind} lists a horizon twice: {horizons}")
+            raise UserError(f"{where}.{kind} lists a horizon twice: {horizons}")
         for h in horizons:
-            out.append(
-                ControllerSpec(kind, _positive_int(h, f"table1.rows.{kind} horizon (env steps)"))
-            )
+            steps = _positive_int(h, f"{where}.{kind} horizon (env steps)")
+            out.append(ControllerSpec(kind, steps, row_set))
     if not isinstance(rows.get("straight_line", False), bool):
-        raise UserError("table1.rows.straight_line must be true or false")
+        raise UserError(f"{where}.straight_line must be true or false")
     if rows.get("straight_line", False):
-        out.append(ControllerSpec("straight_line"))
+        out.append(ControllerSpec("straight_line", row_set=row_set))
     if not out:
-        raise UserError("table1.rows names no controller")
+        raise UserError(f"{where} names no controller")
     return out
+
+
+def row_sets(recipe: dict[str, Any]) -> dict[str | None, dict[str, Any]]:
+    """The table's row sets, each ``{"mpc": recipe, "rows": section}``: the recipe's own
+    (key ``None``, named :data:`MAIN_SET` in the table) and those of ``row_sets``.
+
+    Example:
+        >>> sets = row_sets({"mpc": "recipes/mpc.yaml", "rows": {"mpc": [20]},
+        ...                  "row_sets": {"paper": {"mpc": "recipes/mpc_paper.yaml",
+        ...                                         "rows": {"oracle": [20]}}}})
+        >>> [(name, s["mpc"]) for name, s in sets.items()]
+        [(None, 'recipes/mpc.yaml'), ('paper', 'recipes/mpc_paper.yaml')]
+    """
+    extra = recipe.get("row_sets") or {}
+    if not isinstance(extra, dict):
+        raise UserError(f"table1.row_sets must map set names to {{mpc, rows}}, got {extra!r}")
+    sets: dict[str | None, dict[str, Any]] = {None: {"mpc": recipe["mpc"], "rows": recipe["rows"]}}
+    for name, spec in extra.items():
+        if not isinstance(name, str) or not name.isidentifier() or name == MAIN_SET:
+            raise UserError(
+                f"table1.row_sets: a set's name must be a word other than {MAIN_SET!r} (the "
+                f"table's own rows), got {name!r}"
+            )
+        if not isinstance(spec, dict) or set(spec) != ROW_SET_KEYS:
+            raise UserError(
+                f"table1.row_sets.{name} needs exactly {sorted(ROW_SET_KEYS)}, got {spec!r}"
+            )
+        sets[name] = spec
+    return sets
+
+
+def all_rows(recipe: dict[str, Any]) -> list[ControllerSpec]:
+    """Every row of the table: the recipe's own ``rows``, then each row set's, in order."""
+    return [
+        spec
+        for name, s in row_sets(recipe).items()
+        for spec in table_rows(
+            s["rows"], name, "table1.rows" if name is None else f"table1.row_sets.{name}.rows"
+        )
+    ]
+
+
+class RowSetFactory:
+    """Builds each row's controller from its set's MPC recipe (one
+    :class:`~hmpc.mpc.controllers.ControllerFactory` per set, one shared model):
+    ``make(spec, env, rows)``, as :func:`~hmpc.runtime.rollout.run_row_groups` asks."""
+
+    def __init__(self, recipe: dict[str, Any], model: Any) -> None:
+        self.factories = {
+            name: ControllerFactory(mpc_recipe(s["mpc"]), model)
+            for name, s in row_sets(recipe).items()
+        }
+
+    def __call__(self, spec: ControllerSpec, env: Any = None, rows: Any = None):
+        return self.factories[spec.row_set](spec, env, rows)
 
 
 def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
@@ -117,7 +182,9 @@ def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
     missing = TABLE1_KEYS - OPTIONAL_KEYS - set(recipe)
     if missing:
         raise UserError(f"table1 recipe is missing {sorted(missing)}")
-    table_rows(recipe["rows"])
+    all_rows(recipe)
+    for s in row_sets(recipe).values():
+        mpc_recipe(s["mpc"])  # a missing or malformed set recipe fails here, not in a worker
     for key in ("trials", "max_steps", "batch_size"):
         _positive_int(recipe[key], f"table1.{key}")
     Backend.from_recipe(recipe, "table1")  # workers, backend, ray
@@ -219,12 +286,15 @@ def simulator_digest() -> str:
     return digest.hexdigest()[:16]
 
 
-def _fingerprint(recipe: dict[str, Any], mpc: dict[str, Any], arms: list[Anthropometry]) -> dict:
+def _fingerprint(recipe: dict[str, Any], arms: list[Anthropometry]) -> dict:
     """What a chunk's numbers depend on: a chunk saved under another fingerprint is stale."""
-    fields = ("trials", "pose_jitter", "rows", "max_steps", "batch_size", "seed", "env")
+    fields = ("trials", "pose_jitter", "max_steps", "batch_size", "seed", "env")
     return {
         **{k: recipe[k] for k in fields},
-        "mpc": mpc,
+        "row_sets": [
+            {"name": name, "rows": s["rows"], "mpc": mpc_recipe(s["mpc"])}
+            for name, s in row_sets(recipe).items()
+        ],
         "checkpoints": {k: _file_digest(v) for k, v in recipe["checkpoints"].items()},
         "participants": [a.as_dict() for a in arms],
         "simulator": simulator_digest(),
@@ -238,7 +308,7 @@ def run_chunk(
     slots: list[tuple[int, int]],
     arms: list[Anthropometry],
     recipe: dict[str, Any],
-    make: ControllerFactory,
+    make: RowSetFactory | ControllerFactory,
     progress: str | None = None,
 ) -> dict[str, Any]:
     """One batched env: every row of ``rows`` (its controller built by ``make``) drives one
@@ -279,6 +349,7 @@ def run_chunk(
                 "scenario": scenario,
                 "controller": row.name,
                 "kind": row.kind,
+                "row_set": row.row_set or MAIN_SET,
                 "horizon_s": None
                 if row.horizon_steps is None
                 else row.horizon_steps * keys.CONTROL_DT,
@@ -326,7 +397,7 @@ def simulate_chunk(job: ChunkJob, recipe: dict[str, Any], progress: bool) -> flo
     torch.set_num_threads(worker_threads(recipe))
     torch.manual_seed(job.seed)  # CEM and MPPI sample from torch's global generator
     c0 = time.perf_counter()
-    rows, arms = table_rows(recipe["rows"]), participants_of(recipe)
+    rows, arms = all_rows(recipe), participants_of(recipe)
     slots = [(p, t) for p in range(len(arms)) for t in range(int(recipe["trials"]))]
     scenario = job.spec["scenario"]
     chunk = run_chunk(
@@ -336,7 +407,7 @@ def simulate_chunk(job: ChunkJob, recipe: dict[str, Any], progress: bool) -> flo
         [slots[s] for s in job.slot_ids],
         arms,
         recipe,
-        ControllerFactory(mpc_recipe(recipe["mpc"]), load_model(recipe["checkpoints"])),
+        RowSetFactory(recipe, load_model(recipe["checkpoints"])),
         progress=f"{scenario} chunk {job.spec['chunk']}" if progress else None,
     )
     chunk.update(spec=job.spec, wall_s=time.perf_counter() - c0)
@@ -346,17 +417,16 @@ def simulate_chunk(job: ChunkJob, recipe: dict[str, Any], progress: bool) -> flo
 
 def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     """Runs (or resumes) every chunk of the recipe and writes the report; returns it."""
-    from hmpc.eval.table1_report import write_report
+    from hmpc.eval.table1_report import additions_to_the_paper, write_report
 
     recipe = check_table1_recipe(recipe)
     t0 = time.perf_counter()
-    rows = table_rows(recipe["rows"])
-    mpc = mpc_recipe(recipe["mpc"])
+    rows = all_rows(recipe)
     arms = participants_of(recipe)
     load_model(recipe["checkpoints"])  # a missing or corrupt checkpoint fails here, not in a worker
     chunk_dir = Path(recipe["out_dir"]) / CHUNK_DIR
     chunk_dir.mkdir(parents=True, exist_ok=True)
-    fingerprint = _fingerprint(recipe, mpc, arms)
+    fingerprint = _fingerprint(recipe, arms)
     layout = chunk_layout(len(rows), len(arms) * int(recipe["trials"]), int(recipe["batch_size"]))
     jobs = [
         ChunkJob(
@@ -393,7 +463,13 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     done = [torch.load(job.path, weights_only=False) for job in jobs]
     wall = time.perf_counter() - t0
     out_dir = Path(recipe["out_dir"])
-    report = write_report(done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=len(todo))
+    additions = {
+        name or MAIN_SET: additions_to_the_paper(mpc_recipe(s["mpc"]))
+        for name, s in row_sets(recipe).items()
+    }
+    report = write_report(
+        done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=len(todo), additions=additions
+    )
     print(f"table1: {len(todo)} of {len(jobs)} chunks simulated, {len(jobs) - len(todo)} resumed")
     print(f"table1.md, results.json and plots in {out_dir}/ (wall {report['wall_s']:.0f} s)")
     if recipe["render"] is not None:
@@ -402,8 +478,11 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
+    "RowSetFactory",
+    "all_rows",
     "check_table1_recipe",
     "chunk_layout",
+    "row_sets",
     "run_table1",
     "table_rows",
 ]

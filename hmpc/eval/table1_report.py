@@ -8,9 +8,9 @@ and its force-over-time figure; :func:`write_report` writes them all and ``resul
 
 Example:
     >>> trials = [
-    ...     {"scenario": "catch", "controller": "MPC 0.20 s", "kind": "mpc", "horizon_s": 0.2,
-    ...      "participant": p, "trial": 0, "success": p == 0, "peak_force_N": 4.0 + p,
-    ...      "safety_stop": p != 0, "sim_error": False, "gripper_collision": False,
+    ...     {"scenario": "catch", "controller": "MPC 0.20 s", "kind": "mpc", "row_set": "hmpc",
+    ...      "horizon_s": 0.2, "participant": p, "trial": 0, "success": p == 0,
+    ...      "peak_force_N": 4.0 + p, "safety_stop": p != 0, "sim_error": False, "gripper_collision": False,
     ...      "out_of_reach": False, "timed_out": False, "duration_s": 3.0}
     ...     for p in range(2)
     ... ]
@@ -57,6 +57,39 @@ ORACLE_GAP = 0.05  # the learned MPC within 5 points of the oracle at the same h
 # side: a learned row far above the oracle's is not the oracle's behaviour either
 HORIZONS_S = (0.01, 0.05, 0.2)
 SCENARIO_TITLES = {"full_arm": "full arm dressing", "catch": "circumvent a catch"}
+MAIN_SET = "hmpc"  # the rows of the table recipe's own mpc and rows (hmpc.eval.table1)
+# The paper's controller (Sec. IV-V), against which additions_to_the_paper reads a recipe.
+PAPER_COST = {"w_force": 0.5, "w_progress": 20.0, "w_yaw": 0.5, "direction": [1.0, 0.0, 0.0]}
+PAPER_MAX_FORCE = 10.0
+
+
+def additions_to_the_paper(mpc: dict[str, Any]) -> list[str]:
+    """What an MPC recipe has that the paper's controller (eq. 1, the fixed set, the 10 N
+    monitor) does not: ``[]`` for ``recipes/mpc_paper.yaml``.
+
+    Example:
+        >>> from hmpc.mpc.policy import mpc_recipe
+        >>> additions_to_the_paper(mpc_recipe("recipes/mpc_paper.yaml"))
+        []
+        >>> additions_to_the_paper(mpc_recipe("recipes/mpc.yaml"))  # doctest: +NORMALIZE_WHITESPACE
+        ["progress direction d turned by the gripper's yaw", 'clearance constraint (3 cm)',
+         'stop avoidance (forecast |F| above 9 N ranks last)']
+    """
+    out = []
+    cost = mpc["cost"]
+    if cost.get("direction_frame", "torso") != "torso":
+        out.append(f"progress direction d turned by the {cost['direction_frame']}'s yaw")
+    changed = {k: cost.get(k) for k, v in PAPER_COST.items() if cost.get(k) != v}
+    if changed:
+        out.append(f"cost {changed} (paper: {PAPER_COST})")
+    if mpc.get("clearance"):
+        out.append(f"clearance constraint ({100 * mpc['clearance']['min_distance']:.0f} cm)")
+    if mpc.get("stop_avoidance"):
+        at = mpc["safety"]["max_force"] - mpc["stop_avoidance"]["margin"]
+        out.append(f"stop avoidance (forecast |F| above {at:.0f} N ranks last)")
+    if mpc["safety"]["max_force"] != PAPER_MAX_FORCE:
+        out.append(f"safety stop at {mpc['safety']['max_force']} N (paper: 10 N)")
+    return out
 
 
 def _key(scenario: str, horizon_s: float | None) -> tuple[str, float] | None:
@@ -82,6 +115,7 @@ def summarize(trials: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                 "scenario": scenario,
                 "controller": controller,
                 "kind": rows[0]["kind"],
+                "row_set": rows[0]["row_set"],
                 "horizon_s": h,
                 "trials": len(rows),
                 "participants": len(rates),
@@ -104,11 +138,14 @@ def summarize(trials: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
-def _find(summary: Sequence[dict], scenario: str, kind: str, horizon_s: float) -> dict | None:
+def _find(
+    summary: Sequence[dict], scenario: str, kind: str, horizon_s: float, row_set: str
+) -> dict | None:
     for row in summary:
         if (
             row["scenario"] == scenario
             and row["kind"] == kind
+            and row["row_set"] == row_set
             and row["horizon_s"] is not None
             and abs(row["horizon_s"] - horizon_s) < 1e-9
         ):
@@ -117,35 +154,39 @@ def _find(summary: Sequence[dict], scenario: str, kind: str, horizon_s: float) -
 
 
 def check_targets(summary: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Issue 12's targets: ``met`` True / False, or None where the rows were not run."""
+    """Issue 12's targets, for every row set in the summary (the table's own first): ``met``
+    True / False, or None where the rows were not run."""
+    sets = [MAIN_SET, *dict.fromkeys(r["row_set"] for r in summary if r["row_set"] != MAIN_SET)]
     out = []
-    for scenario, h, at_most, at_least in SUCCESS_TARGETS:
-        row = _find(summary, scenario, "mpc", h)
-        bound = f"<= {at_most:.0%}" if at_most is not None else f">= {at_least:.0%}"
-        target = {"target": f"{scenario}: MPC {h:.2f} s success {bound}", "value": None}
-        if row is not None:
-            v = row["success_rate"]
-            ok = (at_most is None or v <= at_most) and (at_least is None or v >= at_least)
-            target.update(value=v, met=ok)
-        else:
-            target["met"] = None
-        out.append(target)
-    for scenario in SCENARIO_TITLES:
-        for h in HORIZONS_S:
-            target = {
-                "target": f"{scenario}: MPC {h:.2f} s within {100 * ORACLE_GAP:.0f} points of the "
-                f"oracle {h:.2f} s",
-                "value": None,
-                "met": None,
-            }
-            learned, oracle = (
-                _find(summary, scenario, "mpc", h),
-                _find(summary, scenario, "oracle", h),
-            )
-            if learned is not None and oracle is not None:
-                gap = learned["success_rate"] - oracle["success_rate"]
-                target.update(value=gap, met=abs(gap) <= ORACLE_GAP + 1e-9)
+    for row_set in sets:
+        tag = "" if row_set == MAIN_SET else f" ({row_set})"
+        for scenario, h, at_most, at_least in SUCCESS_TARGETS:
+            row = _find(summary, scenario, "mpc", h, row_set)
+            bound = f"<= {at_most:.0%}" if at_most is not None else f">= {at_least:.0%}"
+            target = {"target": f"{scenario}: MPC {h:.2f} s{tag} success {bound}", "value": None}
+            if row is not None:
+                v = row["success_rate"]
+                ok = (at_most is None or v <= at_most) and (at_least is None or v >= at_least)
+                target.update(value=v, met=ok)
+            else:
+                target["met"] = None
             out.append(target)
+        for scenario in SCENARIO_TITLES:
+            for h in HORIZONS_S:
+                target = {
+                    "target": f"{scenario}: MPC {h:.2f} s{tag} within {100 * ORACLE_GAP:.0f} "
+                    f"points of the oracle {h:.2f} s{tag}",
+                    "value": None,
+                    "met": None,
+                }
+                learned, oracle = (
+                    _find(summary, scenario, "mpc", h, row_set),
+                    _find(summary, scenario, "oracle", h, row_set),
+                )
+                if learned is not None and oracle is not None:
+                    gap = learned["success_rate"] - oracle["success_rate"]
+                    target.update(value=gap, met=abs(gap) <= ORACLE_GAP + 1e-9)
+                out.append(target)
     return out
 
 
@@ -154,15 +195,24 @@ def _pct(x: float | None, digits: int = 1) -> str:
 
 
 def format_markdown(
-    summary: Sequence[dict[str, Any]], targets: Sequence[dict[str, Any]], header: Sequence[str]
+    summary: Sequence[dict[str, Any]],
+    targets: Sequence[dict[str, Any]],
+    header: Sequence[str],
+    additions: dict[str, list[str]] | None = None,
 ) -> str:
-    """``table1.md``: the table, the paper's numbers beside it, and the targets."""
+    """``table1.md``: the table, the paper's numbers beside it, what each row set adds to the
+    paper's controller (``additions``, by set name), and the targets."""
     lines = ["# Table I in simulation", "", *header, ""]
+    for name, added in (additions or {}).items():
+        what = "; ".join(added) if added else "none: the paper's controller exactly"
+        lines.append(f"- row set `{name}`, additions to the paper's J and monitor: {what}")
+    if additions:
+        lines.append("")
     lines += [
-        "| scenario | controller | success | paper | per participant: min–max (std) | "
+        "| scenario | set | controller | success | paper | per participant: min–max (std) | "
         "peak \\|F\\| mean / max [N] | 10 N stops | sim errors | collisions | time outs | "
         "mean duration [s] | trials |",
-        "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in summary:
         spread = (
@@ -170,7 +220,7 @@ def format_markdown(
             f"({_pct(r['participant_success_std'])})"
         )
         lines.append(
-            f"| {r['scenario']} | {r['controller']} | {_pct(r['success_rate'])} | "
+            f"| {r['scenario']} | {r['row_set']} | {r['controller']} | {_pct(r['success_rate'])} | "
             f"{_pct(r['paper_success'], 2)} | {spread} | {r['peak_force_mean_N']:.2f} / "
             f"{r['peak_force_max_N']:.2f} | {r['safety_stops']} | {r['sim_errors']} | "
             f"{r['gripper_collisions']} | {r['timed_out']} | {r['duration_mean_s']:.2f} | "
@@ -237,10 +287,26 @@ def _band(u: np.ndarray, v: np.ndarray, su: np.ndarray, sv: np.ndarray) -> np.nd
     return np.concatenate([upper, lower[::-1]])
 
 
-def plot_paths(chunks, scenario, names, arm, steps, path: Path) -> None:
-    """The end-effector's path from above (X-Y) and from the side (X-Z) per controller: the
-    mean over participants, shaded one std (paper Figs. of the paths, both scenarios)."""
-    colors = plt.cm.viridis(np.linspace(0, 0.9, len(names)))
+# Colour by horizon (the paper's figures: one path per horizon), line style by controller kind.
+HORIZON_COLORS = {1: "tab:red", 5: "tab:orange", 20: "tab:blue"}
+KIND_STYLES = {"mpc": "-", "oracle": "--", "cem": "-.", "mppi": ":", "straight_line": "-"}
+
+
+def _style(row) -> dict[str, Any]:
+    """Line colour and style of a row (a ControllerSpec): by horizon, and by kind."""
+    if row.horizon_steps is None:
+        color = "0.45"
+    else:
+        color = HORIZON_COLORS.get(
+            row.horizon_steps, plt.cm.viridis(min(row.horizon_steps, 50) / 50)
+        )
+    return {"color": color, "ls": KIND_STYLES[row.kind], "label": row.name}
+
+
+def plot_paths(chunks, scenario, rows, arm, steps, path: Path) -> None:
+    """The end-effector's path from above (X-Y) and from the side (X-Z) per row (a
+    ControllerSpec): the mean over participants, shaded one std (the paper's path figures:
+    top-down for full-arm dressing, side view for the catch)."""
     fig, axes = plt.subplots(1, 2, figsize=(13, 4.8))
     for ax, (u, v, view) in zip(
         axes, ((0, 1, "top-down (X-Y)"), (0, 2, "side (X-Z)")), strict=True
@@ -254,34 +320,39 @@ def plot_paths(chunks, scenario, names, arm, steps, path: Path) -> None:
                 alpha=0.4,
                 solid_capstyle="round",
             )
-        for color, name in zip(colors, names, strict=True):
-            parts, pos, _, length = series(chunks, scenario, name, steps)
+        for row in rows:
+            parts, pos, _, length = series(chunks, scenario, row.name, steps)
             mean, std = (t[:length].numpy() for t in across_participants(parts, pos))
             band = _band(mean[:, u], mean[:, v], std[:, u], std[:, v])
-            ax.fill(band[:, 0], band[:, 1], color=color, alpha=0.2, lw=0)
-            ax.plot(mean[:, u], mean[:, v], color=color, label=name)
+            style = _style(row)
+            ax.fill(band[:, 0], band[:, 1], color=style["color"], alpha=0.15, lw=0)
+            ax.plot(mean[:, u], mean[:, v], **style)
         ax.set_aspect("equal")
         ax.set_title(f"{SCENARIO_TITLES[scenario]}: end-effector path, {view}")
         ax.set_xlabel("x [m]")
         ax.set_ylabel("y [m]" if v == 1 else "z [m]")
     axes[1].legend(fontsize=8)
-    fig.suptitle("mean over participants (each: mean of its trials), shaded: one std", fontsize=9)
+    fig.suptitle(
+        "mean over participants (each: mean of its trials), shaded: one std; colour: horizon, "
+        "line: controller",
+        fontsize=9,
+    )
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
 
 
-def plot_forces(chunks, scenario, names, steps, path: Path) -> None:
-    """|F| at the end effector over time per controller, mean +- std over participants while
-    their trials run (paper: force over time)."""
-    colors = plt.cm.viridis(np.linspace(0, 0.9, len(names)))
+def plot_forces(chunks, scenario, rows, steps, path: Path) -> None:
+    """|F| at the end effector over time per row, mean +- std over participants while their
+    trials run (paper: force over time)."""
     fig, ax = plt.subplots(figsize=(8, 4.5))
-    for color, name in zip(colors, names, strict=True):
-        parts, _, force, length = series(chunks, scenario, name, steps)
+    for row in rows:
+        parts, _, force, length = series(chunks, scenario, row.name, steps)
         mean, std = (t[:length].numpy() for t in across_participants(parts, force))
         t = np.arange(length) * keys.CONTROL_DT
-        ax.fill_between(t, mean - std, mean + std, color=color, alpha=0.2, lw=0)
-        ax.plot(t, mean, color=color, label=name)
+        style = _style(row)
+        ax.fill_between(t, mean - std, mean + std, color=style["color"], alpha=0.15, lw=0)
+        ax.plot(t, mean, **style)
     ax.axhline(10.0, color="red", ls="--", lw=1, label="10 N stop")
     ax.set_xlabel("time [s]")
     ax.set_ylabel("|F| at the end effector [N]")
@@ -300,24 +371,30 @@ def write_report(
     out_dir: Path,
     wall_s: float,
     chunks_run: int,
+    additions: dict[str, list[str]] | None = None,
 ) -> dict[str, Any]:
-    """Writes ``table1.md``, ``results.json`` and the plots to ``out_dir``; returns the report."""
+    """Writes ``table1.md``, ``results.json`` and the plots (per scenario and row set: the
+    table's own rows in ``paths_<scenario>.png``, a set's in ``paths_<scenario>_<set>.png``) to
+    ``out_dir``; returns the report. ``additions``: what each row set adds to the paper's
+    controller (:func:`additions_to_the_paper`), by set name."""
     trials = [t for chunk in chunks for t in chunk["trials"]]
     summary = summarize(trials)
     targets = check_targets(summary)
     steps = int(recipe["max_steps"])
-    names = [r.name for r in rows]
+    by_set: dict[str | None, list] = {}
+    for row in rows:
+        by_set.setdefault(row.row_set, []).append(row)
     plots = []
     for scenario in recipe["scenarios"]:
-        for kind, plot in (("paths", plot_paths), ("force", plot_forces)):
-            path = out_dir / f"{kind}_{scenario}.png"
-            args = (
-                (chunks, scenario, names, arms[0], steps)
-                if kind == "paths"
-                else (chunks, scenario, names, steps)
+        for row_set, set_rows in by_set.items():
+            suffix = "" if row_set is None else f"_{row_set}"
+            paths, force = (
+                out_dir / f"paths_{scenario}{suffix}.png",
+                out_dir / f"force_{scenario}{suffix}.png",
             )
-            plot(*args, path)
-            plots.append(str(path))
+            plot_paths(chunks, scenario, set_rows, arms[0], steps, paths)
+            plot_forces(chunks, scenario, set_rows, steps, force)
+            plots += [str(paths), str(force)]
     part = recipe["participants"]
     chunk_wall = sum(c["wall_s"] for c in chunks)
     header = [
@@ -329,7 +406,7 @@ def write_report(
         f"{chunk_wall:.0f} s of chunk simulation in all.",
         "Paper: Table I (PR2, 10 participants, 8 trials per horizon and scenario).",
     ]
-    (out_dir / "table1.md").write_text(format_markdown(summary, targets, header))
+    (out_dir / "table1.md").write_text(format_markdown(summary, targets, header, additions))
     report = {
         "wall_s": wall_s,
         "chunks_run": chunks_run,
@@ -342,5 +419,5 @@ def write_report(
         "recipe": recipe,
     }
     (out_dir / "results.json").write_text(json.dumps(report, indent=1))
-    print(format_markdown(summary, targets, header[:1]))
+    print(format_markdown(summary, targets, header[:1], additions))
     return report

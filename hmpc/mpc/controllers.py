@@ -66,15 +66,20 @@ EXPLORING_KINDS = ("mpc", "oracle")  # the collection drivers
 class ControllerSpec:
     """A controller: its ``kind`` (:data:`CONTROLLER_KINDS`) and, for a planner, its horizon in
     env steps (``None``: the MPC recipe's; the straight line has none, a horizon given to it is
-    dropped). An unknown kind or a bad horizon is a :class:`UserError` naming it.
+    dropped), and the Table I ``row_set`` it belongs to (``None``: the table's own recipe; a
+    named set's rows carry its name). An unknown kind or a bad horizon is a :class:`UserError`
+    naming it.
 
     Example:
         >>> ControllerSpec("oracle", 20).name, ControllerSpec("straight_line", 20).horizon_steps
         ('oracle 0.20 s', None)
+        >>> ControllerSpec("mpc", 5, row_set="paper").name
+        'MPC 0.05 s (paper)'
     """
 
     kind: str
     horizon_steps: int | None = None
+    row_set: str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in CONTROLLER_KINDS:
@@ -94,12 +99,14 @@ class ControllerSpec:
 
     @property
     def name(self) -> str:
-        """Its row name: ``MPC 0.20 s``, ``straight line``."""
+        """Its row name: ``MPC 0.20 s``, ``straight line``, ``oracle 0.01 s (paper)``."""
         if self.kind not in PLANNING_KINDS:
-            return "straight line"
-        if self.horizon_steps is None:
-            return LABELS[self.kind]
-        return f"{LABELS[self.kind]} {self.horizon_steps * CONTROL_DT:.2f} s"
+            base = "straight line"
+        elif self.horizon_steps is None:
+            base = LABELS[self.kind]
+        else:
+            base = f"{LABELS[self.kind]} {self.horizon_steps * CONTROL_DT:.2f} s"
+        return base if self.row_set is None else f"{base} ({self.row_set})"
 
 
 class ControllerFactory:
