@@ -11,7 +11,8 @@ Example:
     ...     {"scenario": "catch", "controller": "MPC 0.20 s", "kind": "mpc", "row_set": "hmpc",
     ...      "horizon_s": 0.2, "participant": p, "trial": 0, "success": p == 0,
     ...      "peak_force_N": 4.0 + p, "safety_stop": p != 0, "sim_error": False,
-    ...      "gripper_collision": False, "out_of_reach": False, "timed_out": False, "duration_s": 3.0}
+    ...      "gripper_collision": False, "out_of_reach": False, "timed_out": False,
+    ...      "duration_s": 3.0}
     ...     for p in range(2)
     ... ]
     >>> row = summarize(trials)[0]
