@@ -18,7 +18,7 @@ rows:
   cem: []
   mppi: []
   straight_line: true
-row_sets: {}                   # table1.yaml's `paper` set (the paper's J exactly) doubles the time
+row_sets: null                 # table1.yaml's `paper` set (the paper's J exactly) doubles the time
 max_steps: 1500                # 15 s, as in table1.yaml: a shorter limit counts a full_arm trial
                                # past the elbow as dressed before a later 10 N stop could end it
 batch_size: 40                 # one chunk per scenario

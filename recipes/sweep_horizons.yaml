@@ -17,6 +17,6 @@ parameters:
   rows.cem: {value: []}
   rows.mppi: {value: []}
   rows.straight_line: {value: false}
-  row_sets: {value: {}}                 # the hmpc rows only (not table1.yaml's paper set)
+  row_sets: {value: null}               # the hmpc rows only (not table1.yaml's paper set)
   render: {value: null}                 # no 3D pictures per run (hmpc render draws them)
   out_dir: {value: outputs/sweep_horizons}   # runs' Table I outputs; wandb/ holds the runs

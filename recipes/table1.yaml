@@ -20,7 +20,7 @@ rows:                          # the table's controllers; [] or false leaves one
   mppi: [20]                   # torchrl's MPPI (mpc.yaml's mppi section)
   straight_line: true          # the paper's baseline, 0.1 m/s along +X
 row_sets:                      # more sets of rows beside `rows`, each with its own MPC recipe;
-                               # their row names carry the set's name; {}: the hmpc rows only
+                               # their row names carry the set's name; null: the hmpc rows only
   paper:                       # the paper's controller exactly: d along +X in the torso frame,
     mpc: recipes/mpc_paper.yaml  # no clearance, no stop avoidance (table1.md lists what each adds)
     rows: {mpc: [1, 5, 20], oracle: [1, 5, 20]}
