@@ -231,3 +231,15 @@ def test_two_workers_give_the_same_trials_as_one(tmp_path):
     one = run_table1(_recipe(tmp_path / "one", **overrides))
     two = run_table1(_recipe(tmp_path / "two", **overrides, workers=2))
     assert two["chunks_run"] == 2 and two["trials"] == one["trials"]  # each chunk seeded alone
+
+
+def test_a_table_of_one_row_set_only_runs_it_and_an_empty_table_is_refused(tmp_path):
+    recipe = _recipe(tmp_path, rows={"mpc": [], "oracle": [], "cem": [], "mppi": []})
+    recipe["rows"]["straight_line"] = False
+    assert [r.name for r in table1.all_rows(recipe)][:2] == [
+        "MPC 0.01 s (paper)",
+        "MPC 0.05 s (paper)",
+    ]
+    recipe["row_sets"] = None
+    with pytest.raises(UserError, match="name no controller"):
+        run_table1(recipe)

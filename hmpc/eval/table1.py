@@ -87,7 +87,8 @@ def _positive_int(value: Any, where: str) -> int:
 def table_rows(
     rows: dict[str, Any], row_set: str | None = None, where: str = "table1.rows"
 ) -> list[ControllerSpec]:
-    """The rows (controllers) named by a ``rows`` section, in table order, of ``row_set``.
+    """The rows (controllers) named by a ``rows`` section, in table order, of ``row_set``
+    (``[]`` for a section that names none).
 
     Example:
         >>> [r.name for r in table_rows({"mpc": [1, 20], "oracle": [20], "straight_line": True})]
@@ -116,8 +117,6 @@ def table_rows(
         raise UserError(f"{where}.straight_line must be true or false")
     if rows.get("straight_line", False):
         out.append(ControllerSpec("straight_line", row_set=row_set))
-    if not out:
-        raise UserError(f"{where} names no controller")
     return out
 
 
@@ -151,14 +150,18 @@ def row_sets(recipe: dict[str, Any]) -> dict[str | None, dict[str, Any]]:
 
 
 def all_rows(recipe: dict[str, Any]) -> list[ControllerSpec]:
-    """Every row of the table: the recipe's own ``rows``, then each row set's, in order."""
-    return [
+    """Every row of the table: the recipe's own ``rows``, then each row set's, in order (a
+    set may be empty, e.g. the table's own when only a row set is run; the table may not)."""
+    out = [
         spec
         for name, s in row_sets(recipe).items()
         for spec in table_rows(
             s["rows"], name, "table1.rows" if name is None else f"table1.row_sets.{name}.rows"
         )
     ]
+    if not out:
+        raise UserError("table1.rows and table1.row_sets name no controller")
+    return out
 
 
 class RowSetFactory:
