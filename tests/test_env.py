@@ -421,6 +421,22 @@ def test_unknown_config_key_raises():
         DressingConfig.from_dict({"garment": {"radius": 1}})
 
 
+def test_start_offset_moves_the_start_and_nothing_else():
+    """``start_offset`` shifts the scenario's start (the catch's seam aimed lower on the fist);
+    the fist stays where the listed arm has it. Bad offsets are named."""
+    base = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=1)
+    lowered = DressingEnv(
+        DressingConfig(scenario="catch", velocity_noise=0.0, start_offset=(0.0, 0.0, -0.03)),
+        batch_size=1,
+    )
+    moved = lowered.reset()[keys.MEASUREMENT][0, :3] - base.reset()[keys.MEASUREMENT][0, :3]
+    assert torch.allclose(moved, torch.tensor([0.0, 0.0, -0.03]), atol=1e-6)
+    assert lowered.participants[0] == base.participants[0]
+    for bad in [(0.0, 0.0, 0.2), (0.0, float("nan"), 0.0), (0.0, 0.0)]:
+        with pytest.raises(ValueError, match="start_offset"):
+            DressingConfig(start_offset=bad)
+
+
 # --- 5: the task is physically solvable --------------------------------------------------------
 @pytest.mark.xfail(
     strict=True,

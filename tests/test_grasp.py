@@ -118,8 +118,32 @@ def test_the_fingers_lie_across_the_fists_front_with_grooves_between():
     assert gaps == [0.026, 0.026]
     with pytest.raises(ValueError, match="fingers"):
         Anthropometry(fingers=5)
-    with pytest.raises(ValueError, match="taller than the fist"):
+    with pytest.raises(ValueError, match="beyond the fist's height"):
         Anthropometry(fingers=4, finger_radius=0.02)
+
+
+def test_lifted_fingers_leave_the_fists_lower_front_bare():
+    """finger_lift raises the whole finger stack: one lifted finger is a ridge above the fist's
+    centre with nothing below it; a stack lifted past the fist's top is refused."""
+    import math
+
+    from hmpc.envs.dressing.anthropometry import Anthropometry
+
+    centred = Anthropometry(fingers=2, finger_radius=0.013)
+    lifted = Anthropometry(fingers=2, finger_radius=0.013, finger_lift=0.01)
+    for (_, _, a, b, _), (_, _, la, lb, _) in zip(
+        centred.capsules()[1:3], lifted.capsules()[1:3], strict=True
+    ):
+        assert torch.allclose(la - a, torch.tensor([0, 0, 0.01], dtype=torch.float64))
+        assert torch.allclose(lb - b, torch.tensor([0, 0, 0.01], dtype=torch.float64))
+    ridge = Anthropometry(fingers=1, finger_radius=0.015, finger_wrap=math.pi, finger_lift=0.025)
+    segments = [c for c in ridge.capsules() if c[0].startswith("finger")]
+    lowest = min(float(end[2]) - r for _, _, a, b, r in segments for end in (a, b))
+    assert lowest == pytest.approx(0.01)  # the fist's front below z = +1 cm is bare
+    with pytest.raises(ValueError, match="beyond the fist's height"):
+        Anthropometry(fingers=1, finger_radius=0.015, finger_lift=0.05)
+    with pytest.raises(ValueError, match="beyond the fist's height"):
+        Anthropometry(fingers=1, finger_lift=float("nan"))
 
 
 def test_wrapped_fingers_curl_round_the_fist_with_grooves_all_along():

@@ -80,9 +80,14 @@ class Anthropometry:
     # Radians of the fist's circumference each finger wraps, centred on its front: a knuckle row
     # that curls round the fist as a real one does, its centreline on the fist's surface (so
     # the grooves between fingers are finger_radius deep all along, and do not run out at the
-    # fist's sides), in FINGER_SEGMENTS capsules. 0: straight capsules along Y, 0.6 fist_radius
-    # each side, flush with the front.
+    # fist's sides), in FINGER_SEGMENTS capsules (on the radius of the fist's straight part:
+    # a finger above it, on the cap, stands 1-2 mm prouder). 0: straight capsules along Y,
+    # 0.6 fist_radius each side, flush with the front.
     finger_wrap: float = 0.0
+    # Height of the finger stack's centre above the fist's centre: fingers lifted towards the
+    # fist's top leave its lower front smooth (a ridge a seam pulled up and forward lodges
+    # under, and one pulled down slides off). 0: the stack centred on the fist.
+    finger_lift: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fist_half_height) and self.fist_half_height >= 0):
@@ -93,8 +98,12 @@ class Anthropometry:
             raise ValueError(
                 "Anthropometry: fingers must lie in [0, 4] and finger_radius in (0, fist_radius)"
             )
-        if 2 * self.fingers * self.finger_radius > 2 * (self.fist_radius + self.fist_half_height):
-            raise ValueError("Anthropometry: the fingers are taller than the fist")
+        half_stack = self.fingers * self.finger_radius + abs(self.finger_lift)
+        top = self.fist_radius + self.fist_half_height
+        if not math.isfinite(self.finger_lift) or half_stack > top:
+            raise ValueError(
+                "Anthropometry: the fingers (finger_lift included) reach beyond the fist's height"
+            )
         if not (0 <= self.finger_wrap <= 1.5 * math.pi):
             raise ValueError(
                 f"Anthropometry.finger_wrap must lie in [0, 1.5 pi] rad, got {self.finger_wrap}"
@@ -158,7 +167,7 @@ class Anthropometry:
         fist = self.joints()["fist"]
         fingers = []
         for i in range(self.fingers):  # from the index finger (top) down
-            z = (0.5 * (self.fingers - 1) - i) * 2 * rho
+            z = (0.5 * (self.fingers - 1) - i) * 2 * rho + self.finger_lift
             if self.finger_wrap == 0:
                 c = fist + torch.tensor([rho - R, 0.0, z], dtype=torch.float64)
                 half_width = torch.tensor([0.0, 0.6 * R, 0.0], dtype=torch.float64)

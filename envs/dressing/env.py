@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -59,6 +60,9 @@ class DressingConfig:
     workspace_low: tuple[float, float, float] = (-0.6, -0.45, -0.35)
     workspace_high: tuple[float, float, float] = (0.75, 0.8, 0.6)
     settle_steps: int = 150  # 1.5 s of damped hanging before the tare
+    # m, torso frame: added to the scenario's start position, e.g. (0, 0, -0.03) aims the
+    # catch's bottom seam 3 cm below the fist's centre instead of at it (docs/catch_design.md)
+    start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # Per-env material at each reset: GarmentConfig field -> (low, high), drawn uniformly
     # (fields in garment.MATERIAL_FIELDS); empty: every env wears `garment`.
     randomize_garment: dict[str, tuple[float, float]] = field(default_factory=dict)
@@ -81,6 +85,11 @@ class DressingConfig:
             )
         if any(lo >= hi for lo, hi in zip(self.workspace_low, self.workspace_high, strict=True)):
             raise ValueError("DressingConfig.workspace_low must be below workspace_high")
+        offset = self.start_offset
+        if len(offset) != 3 or not all(math.isfinite(v) and abs(v) <= 0.1 for v in offset):
+            raise ValueError(
+                f"DressingConfig.start_offset must be 3 lengths within +-0.1 m, got {offset}"
+            )
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> DressingConfig:
@@ -375,7 +384,8 @@ class DressingEnv(EnvBase):
         relative to it, as a participant's does to a robot aligned to their nominal pose)."""
         arm = self.participants[b] if self.config.randomize_participant else self._listed[b]
         for _ in range(tries):
-            start = self.scenario.start_position(arm, float(self.rim_drop[b]), self._generator).to(
+            start = self.scenario.start_position(arm, float(self.rim_drop[b]), self._generator)
+            start = (start + torch.tensor(self.config.start_offset, dtype=start.dtype)).to(
                 self.device, torch.float32
             )
             if not self.scenario.clear_of_arm:
