@@ -54,3 +54,71 @@ def test_ducking_under_the_fist_in_time_dresses_every_arm(ducked):
     done, success, peak = ducked
     assert done.all() and success.all()
     assert peak.max() < 10.0
+
+
+# The fifth round's design point (docs/catch_design.md): the third round's garment, a ridge
+# over the fist's bare lower front, and the seam met 3 cm below the fist's centre.
+RIDGE_GARMENT = {
+    "opening_radius": 0.095,
+    "cuff_radius": 0.07,
+    "grasp_half_width": 2,
+    "grasp_pad_stiffness": 1000.0,
+    "strip_width": 0.2,
+    "strip_rings": 5,
+    "shear_stiffness": 500.0,
+    "bend_stiffness": 30.0,
+}
+RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift": -0.01}
+
+
+def _late_duck(trigger: float, drop: float = 0.04) -> torch.Tensor:
+    """+X at 0.1 m/s until |F| reaches ``trigger`` N, forward_down (45 deg) for ``drop`` m, then
+    +X; returns how far past the fist's X each trial's 10 N stop fired [m]."""
+    import dataclasses
+
+    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
+    config = DressingConfig.from_dict(
+        {
+            "scenario": "catch",
+            "velocity_noise": 0.0,
+            "garment": RIDGE_GARMENT,
+            "participant": RIDGE,
+            "start_offset": [0.0, 0.0, -0.03],
+        }
+    )
+    env = DressingEnv(config, batch_size=len(arms))
+    env.set_participants(arms)
+    td = env.reset()
+    z0 = td[keys.MEASUREMENT][:, 2].clone()
+    phase = torch.zeros(len(arms), dtype=torch.long)  # 0 forward, 1 ducking, 2 forward again
+    done = torch.zeros(len(arms), dtype=torch.bool)
+    end_x = torch.zeros(len(arms))
+    forward = torch.tensor([0.1, 0.0, 0.0, 0.0])
+    duck = torch.tensor([0.0707, 0.0, -0.0707, 0.0])
+    fist_x = torch.tensor([a.fist_center[0] for a in arms])
+    for _ in range(1500):
+        m = td[keys.MEASUREMENT]
+        force = torch.linalg.vector_norm(m[:, keys.FORCE], dim=-1)
+        phase = torch.where((phase == 0) & (force >= trigger), 1, phase)
+        phase = torch.where((phase == 1) & (m[:, 2] <= z0 - drop), 2, phase)
+        td[keys.ACTION] = torch.where((phase == 1)[:, None], duck, forward)
+        nxt = env.step(td)["next"]
+        end_x = torch.where(done, end_x, nxt[keys.MEASUREMENT][:, 0] - fist_x)
+        done |= nxt["done"][:, 0]
+        if done.all():
+            break
+        td = nxt
+    assert done.all()
+    return end_x
+
+
+@pytest.mark.slow  # ~1 min: four catch pulls of 3 arms on the ridge design
+def test_a_duck_frees_the_ridge_hook_only_while_its_load_is_small():
+    """The horizon effect's physics: ducking at the first 1-2 N gets the seam under the fist
+    (the next stop is the elbow's, 25+ cm on), from 4 N it does not (the stop stays at the
+    fist); a straight pull stops at the fist too, within 5 cm of its X."""
+    straight = _late_duck(trigger=1e9)
+    assert (straight < 0.05).all() and (straight > 0).all()
+    for early in (1.0, 2.0):
+        assert (_late_duck(early) > 0.2).all()
+    assert (_late_duck(4.0) < 0.12).all()
