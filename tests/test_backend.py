@@ -159,6 +159,7 @@ def test_ray_table1_chunks_are_the_process_chunks(tmp_path, ray, capsys):
         "max_steps": 25,
         "scenarios": ["catch"],
         "rows": {"mpc": [5], "oracle": [], "cem": [], "mppi": [], "straight_line": True},
+        "row_sets": None,  # the hmpc rows only
         "batch_size": 1,
         "progress": False,
         "render": None,

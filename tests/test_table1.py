@@ -226,6 +226,7 @@ def test_two_workers_give_the_same_trials_as_one(tmp_path):
         "max_steps": 25,
         "scenarios": ["catch"],
         "rows": {"mpc": [], "oracle": [], "cem": [5], "mppi": [], "straight_line": True},
+        "row_sets": None,  # the hmpc rows only
         "batch_size": 1,
     }
     one = run_table1(_recipe(tmp_path / "one", **overrides))
