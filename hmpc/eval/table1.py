@@ -186,8 +186,6 @@ def check_table1_recipe(recipe: dict[str, Any]) -> dict[str, Any]:
     if missing:
         raise UserError(f"table1 recipe is missing {sorted(missing)}")
     all_rows(recipe)
-    for s in row_sets(recipe).values():
-        mpc_recipe(s["mpc"])  # a missing or malformed set recipe fails here, not in a worker
     for key in ("trials", "max_steps", "batch_size"):
         _positive_int(recipe[key], f"table1.{key}")
     Backend.from_recipe(recipe, "table1")  # workers, backend, ray
@@ -289,13 +287,16 @@ def simulator_digest() -> str:
     return digest.hexdigest()[:16]
 
 
-def _fingerprint(recipe: dict[str, Any], arms: list[Anthropometry]) -> dict:
-    """What a chunk's numbers depend on: a chunk saved under another fingerprint is stale."""
+def _fingerprint(
+    recipe: dict[str, Any], mpcs: dict[str | None, dict[str, Any]], arms: list[Anthropometry]
+) -> dict:
+    """What a chunk's numbers depend on (``mpcs``: each row set's MPC recipe, loaded): a chunk
+    saved under another fingerprint is stale."""
     fields = ("trials", "pose_jitter", "max_steps", "batch_size", "seed", "env")
     return {
         **{k: recipe[k] for k in fields},
         "row_sets": [
-            {"name": name, "rows": s["rows"], "mpc": mpc_recipe(s["mpc"])}
+            {"name": name, "rows": s["rows"], "mpc": mpcs[name]}
             for name, s in row_sets(recipe).items()
         ],
         "checkpoints": {k: _file_digest(v) for k, v in recipe["checkpoints"].items()},
@@ -425,11 +426,13 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     recipe = check_table1_recipe(recipe)
     t0 = time.perf_counter()
     rows = all_rows(recipe)
+    # Each set's MPC recipe, loaded once: a missing or malformed one fails here, not in a worker.
+    mpcs = {name: mpc_recipe(s["mpc"]) for name, s in row_sets(recipe).items()}
     arms = participants_of(recipe)
     load_model(recipe["checkpoints"])  # a missing or corrupt checkpoint fails here, not in a worker
     chunk_dir = Path(recipe["out_dir"]) / CHUNK_DIR
     chunk_dir.mkdir(parents=True, exist_ok=True)
-    fingerprint = _fingerprint(recipe, arms)
+    fingerprint = _fingerprint(recipe, mpcs, arms)
     layout = chunk_layout(len(rows), len(arms) * int(recipe["trials"]), int(recipe["batch_size"]))
     jobs = [
         ChunkJob(
@@ -466,10 +469,7 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
     done = [torch.load(job.path, weights_only=False) for job in jobs]
     wall = time.perf_counter() - t0
     out_dir = Path(recipe["out_dir"])
-    additions = {
-        name or MAIN_SET: additions_to_the_paper(mpc_recipe(s["mpc"]))
-        for name, s in row_sets(recipe).items()
-    }
+    additions = {name or MAIN_SET: additions_to_the_paper(mpc) for name, mpc in mpcs.items()}
     report = write_report(
         done, rows, arms, recipe, out_dir, wall_s=wall, chunks_run=len(todo), additions=additions
     )
@@ -481,6 +481,7 @@ def run_table1(recipe: dict[str, Any]) -> dict[str, Any]:
 
 
 __all__ = [
+    "MAIN_SET",
     "RowSetFactory",
     "all_rows",
     "check_table1_recipe",

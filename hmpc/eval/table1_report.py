@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
 from hmpc import keys  # noqa: E402
+from hmpc.eval.table1 import MAIN_SET  # noqa: E402
 
 # Paper Table I: task success over 80 trials (10 participants x 8) per scenario and horizon.
 PAPER_TABLE1 = {
@@ -58,7 +59,6 @@ ORACLE_GAP = 0.05  # the learned MPC within 5 points of the oracle at the same h
 # side: a learned row far above the oracle's is not the oracle's behaviour either
 HORIZONS_S = (0.01, 0.05, 0.2)
 SCENARIO_TITLES = {"full_arm": "full arm dressing", "catch": "circumvent a catch"}
-MAIN_SET = "hmpc"  # the rows of the table recipe's own mpc and rows (hmpc.eval.table1)
 # The paper's controller (Sec. IV-V), against which additions_to_the_paper reads a recipe.
 PAPER_COST = {"w_force": 0.5, "w_progress": 20.0, "w_yaw": 0.5, "direction": [1.0, 0.0, 0.0]}
 PAPER_MAX_FORCE = 10.0
