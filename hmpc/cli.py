@@ -246,6 +246,12 @@ def _sysid_record(args: argparse.Namespace) -> None:
     print(json.dumps(record(_recipe(args)), indent=1))
 
 
+def _sysid_transfer(args: argparse.Namespace) -> None:
+    from hmpc.sysid.transfer import run_transfer
+
+    print(run_transfer(_recipe(args))["markdown"])
+
+
 def _sysid_convert_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("log", help="CSV or NPZ with the columns of docs/sysid.md")
     parser.add_argument("--out", required=True, help="recorded-trials directory to write")
@@ -353,6 +359,13 @@ COMMANDS: tuple[Command, ...] = (
         "hmpc sysid-record recipes/sysid_record.yaml",
         _recipe_arguments(None),
         _sysid_record,
+    ),
+    Command(
+        "sysid-transfer",
+        "record a hidden garment, fit it, fine-tune on the fit, dress in the hidden garment",
+        "hmpc sysid-transfer recipes/sysid_transfer.yaml",
+        _recipe_arguments("recipes/sysid_transfer.yaml"),
+        _sysid_transfer,
     ),
     Command(
         "sysid-convert",

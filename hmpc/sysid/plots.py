@@ -128,3 +128,33 @@ def plot_profiles(
     fig.tight_layout()
     fig.savefig(path, dpi=90)
     plt.close(fig)
+
+
+def plot_transfer(table: Mapping[str, Mapping[str, Any]], path: Path, title: str) -> None:
+    """Success rate per scenario of the transfer experiment's three pairs (``table``:
+    :func:`hmpc.sysid.transfer.transfer_table`), with each bar's successes / trials."""
+    models = ("shipped", "fitted", "hidden")
+    labels = ("(a) shipped", "(b) tuned, fitted sim", "(c) tuned, hidden sim")
+    scenarios = list(table)
+    fig, ax = plt.subplots(figsize=(2.2 + 2.2 * len(scenarios), 3.6))
+    width = 0.8 / len(models)
+    for i, (model, label) in enumerate(zip(models, labels, strict=True)):
+        xs = [k + (i - 1) * width for k in range(len(scenarios))]
+        rows = [table[s][model] for s in scenarios]
+        bars = ax.bar(xs, [100 * r["success_rate"] for r in rows], width, label=label)
+        for bar, r in zip(bars, rows, strict=True):
+            ax.annotate(
+                f"{r['successes']}/{r['trials']}",
+                (bar.get_x() + bar.get_width() / 2, bar.get_height()),
+                ha="center",
+                va="bottom",
+                fontsize=8,
+            )
+    ax.set_xticks(range(len(scenarios)), scenarios)
+    ax.set_ylim(0, 115)
+    ax.set_ylabel("success [%]")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=8, loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
