@@ -6,7 +6,8 @@
 # hidden simulator (the ceiling). Rerunning resumes; every stage writes under out_dir.
 out_dir: outputs/sysid_transfer
 hidden:                   # the robot's garment (GarmentConfig fields; the others keep defaults)
-  friction: 0.45          # default 0.65
+  friction: 0.9           # default 0.65 (at 0.45 the shipped pair dressed 10/10 at 0.05 s:
+                          # nothing to recover; docs/sysid.md)
   areal_density: 0.18     # kg/m^2, 1.5x the default
   stretch_stiffness: 10000.0   # N/m, 0.5x the default
 shipped: {estimator: checkpoints/estimator.pt, predictor: checkpoints/predictor.pt}
@@ -32,8 +33,9 @@ train:                    # init_from, dataset and out_dir set here
     set: {optim.lr: 5.0e-4, train.max_epochs: 150}
 evaluate:                 # hmpc select in the hidden garment; validation arms only
   recipe: recipes/select.yaml
-  set: {scenarios: [full_arm, catch], horizon_steps: 20}
-seeds: [0, 1]             # one closed-loop trial per arm, scenario and seed
+  set: {scenarios: [full_arm, catch]}
+horizon_steps: [20, 5]    # 0.2 s (the issue's) and 0.05 s, where the shipped pair is weaker
+seeds: [0, 1, 2]          # one closed-loop trial per arm, scenario, horizon and seed
 workers: 2                # trainings and seeds run at once (one core each)
 target_points: 5          # (b) within this many points of (c)
 progress: true

@@ -18,7 +18,7 @@ def test_the_shipped_recipe_is_valid(monkeypatch):
     monkeypatch.chdir(ROOT)
     cfg = check_transfer_config(load_recipe("recipes/sysid_transfer.yaml"))
     assert set(cfg["collect"]) == {"random", "mpc_full_arm"}
-    assert cfg["evaluate"]["set"]["horizon_steps"] == 20
+    assert cfg["horizon_steps"] == [20, 5]
 
 
 @pytest.mark.parametrize(
@@ -26,6 +26,7 @@ def test_the_shipped_recipe_is_valid(monkeypatch):
     [
         ({"hidden": {"frictoin": 0.4}}, "hidden: .*frictoin"),
         ({"seeds": []}, "seeds must be a non-empty list"),
+        ({"horizon_steps": 20}, "horizon_steps must be a non-empty list"),
         ({"collect": {"random": {"recipe": "recipes/collect.yaml", "sett": {}}}}, "sett"),
         ({"train": {"estimator": {"recipe": "recipes/train_estimator.yaml"}}}, "predictor"),
         ({"shipped": {"estimator": "nowhere.pt", "predictor": "nowhere.pt"}}, "nowhere.pt"),
@@ -89,7 +90,7 @@ def test_the_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     for kind in ("estimator", "predictor"):
         recipe["train"][kind]["set"] |= {"train.max_epochs": 1, "log.logger": "none"}
     recipe["evaluate"]["set"] |= {"max_steps": 40}
-    recipe["seeds"] = [0]
+    recipe["seeds"], recipe["horizon_steps"] = [0], [20]
 
     from hmpc.sysid.transfer import run_transfer
 
@@ -106,8 +107,8 @@ def test_the_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         for kind in ("estimator", "predictor"):
             assert Path(report["models"][simulator][kind]).is_file()
     table = report["table"]
-    assert set(table) == {"full_arm", "catch"}
-    assert table["full_arm"]["shipped"]["trials"] == 10  # the validation arms, one seed
+    assert set(table) == {"full_arm 0.20 s", "catch 0.20 s"}
+    assert table["full_arm 0.20 s"]["shipped"]["trials"] == 10  # the validation arms, one seed
     assert "(b) tuned in the fitted sim" in (out / "transfer.md").read_text()
     assert (out / "transfer.png").stat().st_size > 0
     assert set(report["stages_wall_s"]) == {"record", "fit", "collect", "train", "evaluate"}
@@ -116,7 +117,7 @@ def test_the_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         out / "recordings" / "fit" / "record.json",
         out / "fit" / "fit.json",
         out / "models" / "fitted" / "predictor" / "predictor.pt",
-        out / "evaluate" / "seed_0" / "selection.json",
+        out / "evaluate" / "h20_seed_0" / "selection.json",
     ]
     written = [path.stat().st_mtime_ns for path in kept]
     again = run_transfer(recipe)

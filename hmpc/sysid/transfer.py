@@ -13,9 +13,9 @@ only the recordings and the final evaluation see. In order, each stage on disk u
    ``hidden`` garment (the same recipes and seeds, only the garment differs);
 4. ``train``: the ``shipped`` pair fine-tuned (``init_from``) on each garment's data;
 5. ``evaluate``: closed loop on the validation arms, in the hidden garment (``hmpc select``,
-   the ``evaluate`` recipe, once per seed of ``seeds``): (a) ``shipped``, (b) ``fitted`` (the
-   models fine-tuned in the fitted simulator), (c) ``hidden`` (fine-tuned on the hidden
-   simulator itself: the ceiling).
+   the ``evaluate`` recipe, once per horizon of ``horizon_steps`` and seed of ``seeds``):
+   (a) ``shipped``, (b) ``fitted`` (the models fine-tuned in the fitted simulator),
+   (c) ``hidden`` (fine-tuned on the hidden simulator itself: the ceiling).
 
 The report (``transfer.json``, ``transfer.md``, ``transfer.png``) has each model's success per
 scenario and the targets: (b) within ``target_points`` of (c), and how far (a) falls;
@@ -34,6 +34,7 @@ from typing import Any
 
 from hmpc.config import UserError, check_keys, load_recipe, write_json
 from hmpc.envs.dressing.garment import GarmentConfig
+from hmpc.keys import CONTROL_DT
 from hmpc.runtime.backend import in_processes
 from hmpc.sysid.plots import plot_transfer
 
@@ -46,6 +47,7 @@ TRANSFER_KEYS = {
     "collect",
     "train",
     "evaluate",
+    "horizon_steps",
     "seeds",
     "workers",
     "target_points",
@@ -91,9 +93,14 @@ def check_transfer_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if not isinstance(cfg["train"], Mapping) or set(cfg["train"]) != set(KINDS):
         raise UserError(f"sysid-transfer.train must have {list(KINDS)}")
     cfg["train"] = {k: _step(cfg["train"][k], f"train.{k}") for k in KINDS}
-    seeds = cfg["seeds"]
-    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) for s in seeds):
-        raise UserError("sysid-transfer.seeds must be a non-empty list of integers")
+    for key in ("horizon_steps", "seeds"):
+        values = cfg[key]
+        if (
+            not isinstance(values, list)
+            or not values
+            or not all(isinstance(v, int) for v in values)
+        ):
+            raise UserError(f"sysid-transfer.{key} must be a non-empty list of integers")
     cfg.setdefault("workers", 2)
     cfg.setdefault("target_points", 5.0)
     cfg.setdefault("progress", True)
@@ -211,36 +218,33 @@ def _train(cfg: dict[str, Any], datasets: dict[str, list[str]], out: Path) -> di
     return models
 
 
-def _evaluate_job(job: tuple[int, dict[str, Any]]) -> tuple[int, dict[str, Any]]:
+Cell = tuple[int, int]  # (horizon steps, seed): one `hmpc select` run
+
+
+def _evaluate_job(job: tuple[Cell, dict[str, Any]]) -> tuple[Cell, dict[str, Any]]:
     from hmpc.eval.select import select_models
 
-    seed, recipe = job
-    return seed, select_models(recipe)
+    cell, recipe = job
+    return cell, select_models(recipe)
 
 
-def _evaluate(cfg: dict[str, Any], models: dict[str, dict], out: Path) -> dict[str, dict]:
-    """``hmpc select`` of the three pairs in the hidden garment, once per seed (in
-    ``workers`` processes); a seed whose ``selection.json`` exists is read, not rerun."""
+def _evaluate(cfg: dict[str, Any], models: dict[str, dict], out: Path) -> dict[Cell, dict]:
+    """``hmpc select`` of the three pairs in the hidden garment, once per horizon and seed (in
+    ``workers`` processes); a run whose ``selection.json`` exists is read, not rerun."""
     step = cfg["evaluate"]
     jobs, reports = [], {}
-    for seed in cfg["seeds"]:
-        where = out / "evaluate" / f"seed_{seed}"
-        if (where / "selection.json").exists():
-            reports[seed] = json.loads((where / "selection.json").read_text())
-            continue
-        recipe = load_recipe(
-            step["recipe"],
-            {
-                **step["set"],
-                "seed": seed,
-                "out_dir": str(where),
-                "progress": False,
-            },
-        )
-        recipe["models"] = {name: models[name] for name in MODELS}  # the recipe's replaced
-        jobs.append((seed, _in_garment(recipe, cfg["hidden"])))
-    for seed, report in in_processes(_evaluate_job, jobs, int(cfg["workers"]), "finished seeds"):
-        reports[seed] = report
+    for horizon in cfg["horizon_steps"]:
+        for seed in cfg["seeds"]:
+            where = out / "evaluate" / f"h{horizon}_seed_{seed}"
+            if (where / "selection.json").exists():
+                reports[horizon, seed] = json.loads((where / "selection.json").read_text())
+                continue
+            overrides = {"horizon_steps": horizon, "seed": seed, "out_dir": str(where)}
+            recipe = load_recipe(step["recipe"], {**step["set"], **overrides, "progress": False})
+            recipe["models"] = {name: models[name] for name in MODELS}  # the recipe's replaced
+            jobs.append(((horizon, seed), _in_garment(recipe, cfg["hidden"])))
+    for cell, report in in_processes(_evaluate_job, jobs, int(cfg["workers"]), "finished runs"):
+        reports[cell] = report
     return reports
 
 
@@ -277,12 +281,12 @@ def transfer_table(
 def format_transfer(report: Mapping[str, Any]) -> str:
     """``transfer.md``: the three rows per scenario, the targets and the wall times."""
     head = (
-        "| scenario | (a) shipped | (b) tuned in the fitted sim | (c) tuned in the hidden sim "
-        "| (b) - (c) | (a) - (c) | target |"
+        "| scenario, horizon | (a) shipped | (b) tuned in the fitted sim "
+        "| (c) tuned in the hidden sim | (b) - (c) | (a) - (c) | target |"
     )
     lines = [
         f"Closed loop in the hidden garment ({report['hidden']}), {report['participants']}, "
-        f"horizon {report['horizon_s']:.2f} s, seeds {report['seeds']}.",
+        f"seeds {report['seeds']}.",
         "",
         head,
         "|---|---:|---:|---:|---:|---:|---|",
@@ -324,20 +328,22 @@ def run_transfer(cfg: Mapping[str, Any]) -> dict[str, Any]:
         "models": models,
         "datasets": datasets,
         "participants": first["participants"],
-        "horizon_s": first["horizon_s"],
         "seeds": cfg["seeds"],
         "target_points": cfg["target_points"],
-        "table": transfer_table({s: reports[s] for s in cfg["seeds"]}, cfg["target_points"]),
+        "table": {},
         "stages_wall_s": stages.wall,
         "wall_s": sum(stages.wall.values()),
     }
+    for horizon in cfg["horizon_steps"]:
+        by_seed = {seed: reports[horizon, seed] for seed in cfg["seeds"]}
+        for scenario, row in transfer_table(by_seed, cfg["target_points"]).items():
+            report["table"][f"{scenario} {horizon * CONTROL_DT:.2f} s"] = row
     report["markdown"] = format_transfer(report)
     write_json(out / "transfer.json", report)
     plot_transfer(
         report["table"],
         out / "transfer.png",
-        f"validation arms in the hidden garment, {report['horizon_s']:.2f} s, "
-        f"seeds {report['seeds']}",
+        f"validation arms in the hidden garment, seeds {report['seeds']}",
     )
     (out / "transfer.md").write_text(report["markdown"] + "\n")
     return report
