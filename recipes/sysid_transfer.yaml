@@ -24,13 +24,20 @@ collect:                  # the fine-tuning data, the same in both simulators bu
   mpc_full_arm:           # the shipped pair driving, stored from 6 s in (past the elbow)
     recipe: recipes/collect_mpc.yaml
     set: {trials: 96, env.scenario: full_arm, record_from: 600, seed: 5100000}
-train:                    # init_from, dataset and out_dir set here
-  estimator:
+  mpc_full_arm_900:       # and from 9 s in (up the upper arm)
+    recipe: recipes/collect_mpc.yaml
+    set: {trials: 64, env.scenario: full_arm, record_from: 900, seed: 5200000}
+  mpc_catch:              # the catch start, from its first step
+    recipe: recipes/collect_mpc.yaml
+    set: {trials: 64, env.scenario: catch, record_from: 0, seed: 5300000}
+train:                    # init_from, dataset and out_dir set here; the rest as the shipped
+  estimator:              # pair was fine-tuned (the recipes stored in checkpoints/*.pt)
     recipe: recipes/train_estimator.yaml
-    set: {optim.lr: 5.0e-4, train.max_epochs: 40}
-  predictor:
-    recipe: recipes/train_predictor.yaml
-    set: {optim.lr: 5.0e-4, train.max_epochs: 150}
+    set: {optim.lr: 5.0e-4, train.max_epochs: 25, train.patience: 8}
+  predictor:              # G's dropout and its high-side force loss (kappa), which the
+    recipe: recipes/train_predictor.yaml   # controller's stop avoidance relies on
+    set: {optim.lr: 5.0e-4, train.max_epochs: 200, train.patience: 20, model.dropout: 0.1,
+          loss.force_underforecast_weight: 1.0}
 evaluate:                 # hmpc select in the hidden garment; validation arms only
   recipe: recipes/select.yaml
   set: {scenarios: [full_arm, catch]}

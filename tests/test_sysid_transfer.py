@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_the_shipped_recipe_is_valid(monkeypatch):
     monkeypatch.chdir(ROOT)
     cfg = check_transfer_config(load_recipe("recipes/sysid_transfer.yaml"))
-    assert set(cfg["collect"]) == {"random", "mpc_full_arm"}
+    assert {"random", "mpc_full_arm", "mpc_catch"} <= set(cfg["collect"])
     assert cfg["horizon_steps"] == [20, 5]
 
 
@@ -123,3 +123,7 @@ def test_the_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
     again = run_transfer(recipe)
     assert again["table"] == table
     assert [path.stat().st_mtime_ns for path in kept] == written
+    # Another experiment in the same out_dir is refused, naming what differs.
+    recipe["hidden"] = {**recipe["hidden"], "friction": 0.5}
+    with pytest.raises(UserError, match=r"\['hidden'\] differ"):
+        run_transfer(recipe)

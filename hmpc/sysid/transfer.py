@@ -107,6 +107,28 @@ def check_transfer_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     return cfg
 
 
+# Keys a rerun may change: they add evaluation cells or change how the run is shown. Any other
+# change would mix stages of two experiments under one out_dir (collection does not check).
+RERUN_KEYS = ("horizon_steps", "seeds", "workers", "target_points", "progress")
+
+
+def _check_same_experiment(cfg: Mapping[str, Any], out: Path) -> None:
+    """Writes ``transfer_recipe.json``, or refuses a rerun whose recipe differs from it in
+    anything but :data:`RERUN_KEYS`."""
+    path = out / "transfer_recipe.json"
+    fixed = {k: v for k, v in cfg.items() if k not in RERUN_KEYS}
+    if path.exists():
+        before = json.loads(path.read_text())
+        differ = sorted(k for k in set(before) | set(fixed) if before.get(k) != fixed.get(k))
+        if differ:
+            raise UserError(
+                f"sysid-transfer: {out} holds a run whose {differ} differ from this recipe's; "
+                "use a new out_dir"
+            )
+    else:
+        write_json(path, fixed)
+
+
 class _Stages:
     """``stages.json``: each stage's wall time [s], summed over the runs that worked on it."""
 
@@ -313,6 +335,7 @@ def run_transfer(cfg: Mapping[str, Any]) -> dict[str, Any]:
     cfg = check_transfer_config(cfg)
     out = Path(cfg["out_dir"])
     out.mkdir(parents=True, exist_ok=True)
+    _check_same_experiment(json.loads(json.dumps(cfg)), out)  # as JSON reads it back
     stages = _Stages(out)
     recordings = stages.run("record", _record, cfg, out)
     fitted = stages.run("fit", _fit, cfg, recordings, out)
