@@ -25,6 +25,7 @@ def test_the_shipped_recipe_is_valid(monkeypatch):
     ("change", "message"),
     [
         ({"hidden": {"frictoin": 0.4}}, "hidden: .*frictoin"),
+        ({"hidden": {"friction": 3.0}}, r"hidden: .*friction must lie in \[0, 2\]"),
         ({"seeds": []}, "seeds must be a non-empty list"),
         ({"horizon_steps": 20}, "horizon_steps must be a non-empty list"),
         ({"collect": {"random": {"recipe": "recipes/collect.yaml", "sett": {}}}}, "sett"),

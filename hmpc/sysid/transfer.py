@@ -76,9 +76,11 @@ def check_transfer_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     missing = TRANSFER_KEYS - set(cfg) - {"workers", "target_points", "progress"}
     if missing:
         raise UserError(f"sysid-transfer: missing key(s) {sorted(missing)}")
+    if not isinstance(cfg["hidden"], Mapping):
+        raise UserError("sysid-transfer.hidden must map GarmentConfig fields to values")
     try:
         GarmentConfig(**cfg["hidden"])
-    except TypeError as err:
+    except (TypeError, ValueError) as err:
         raise UserError(f"sysid-transfer.hidden: {err}") from None
     if set(cfg["shipped"]) != set(KINDS):
         raise UserError(f"sysid-transfer.shipped must name {list(KINDS)} checkpoints")
