@@ -130,16 +130,18 @@ def plot_profiles(
     plt.close(fig)
 
 
-def plot_transfer(table: Mapping[str, Mapping[str, Any]], path: Path, title: str) -> None:
-    """Success rate per scenario of the transfer experiment's three pairs (``table``:
-    :func:`hmpc.sysid.transfer.transfer_table`), with each bar's successes / trials."""
-    models = ("shipped", "fitted", "hidden")
-    labels = ("(a) shipped", "(b) tuned, fitted sim", "(c) tuned, hidden sim")
+def plot_transfer(
+    table: Mapping[str, Mapping[str, Any]], labels: Mapping[str, str], path: Path, title: str
+) -> None:
+    """Success rate per scenario of the transfer experiment's pairs (``table``:
+    :func:`hmpc.sysid.transfer.transfer_table`; ``labels``: pair -> legend, in bar order), with
+    each bar's successes / trials."""
     scenarios = list(table)
     fig, ax = plt.subplots(figsize=(2.2 + 2.2 * len(scenarios), 3.6))
-    width = 0.8 / len(models)
-    for i, (model, label) in enumerate(zip(models, labels, strict=True)):
-        xs = [k + (i - 1) * width for k in range(len(scenarios))]
+    width = 0.8 / len(labels)
+    centre = (len(labels) - 1) / 2
+    for i, (model, label) in enumerate(labels.items()):
+        xs = [k + (i - centre) * width for k in range(len(scenarios))]
         rows = [table[s][model] for s in scenarios]
         bars = ax.bar(xs, [100 * r["success_rate"] for r in rows], width, label=label)
         for bar, r in zip(bars, rows, strict=True):

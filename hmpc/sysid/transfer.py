@@ -56,6 +56,11 @@ TRANSFER_KEYS = {
 STEP_KEYS = {"recipe", "set"}  # a stage's recipe and its dotted overrides
 KINDS = ("estimator", "predictor")
 MODELS = ("shipped", "fitted", "hidden")  # (a), (b), (c)
+LABELS = {  # the report's and the figure's names of the three pairs
+    "shipped": "(a) shipped",
+    "fitted": "(b) tuned in the fitted sim",
+    "hidden": "(c) tuned in the hidden sim",
+}
 SIMULATORS = ("fitted", "hidden")  # the garments fine-tuning data is collected in
 
 
@@ -210,36 +215,38 @@ def _collect(cfg: dict[str, Any], garments: dict[str, dict], out: Path) -> dict[
     return datasets
 
 
-def _train_job(job: tuple[str, dict[str, Any], str]) -> str:
+TrainJob = tuple[str, str, str, dict[str, Any]]  # simulator, kind, recipe, overrides
+
+
+def _train_job(job: TrainJob) -> tuple[str, str, str]:
     from hmpc.train import train_from_recipe
 
-    kind, overrides, recipe = job
-    return str(train_from_recipe(recipe, overrides))
+    simulator, kind, recipe, overrides = job
+    return simulator, kind, str(train_from_recipe(recipe, overrides))
 
 
 def _train(cfg: dict[str, Any], datasets: dict[str, list[str]], out: Path) -> dict[str, dict]:
     """The shipped pair fine-tuned on each simulator's data, ``workers`` trainings at a time
     (each one torch thread; a finished one returns at once on a rerun)."""
-    jobs, models = [], {simulator: {} for simulator in SIMULATORS}
+    jobs: list[TrainJob] = []
     for simulator in SIMULATORS:
         for kind in KINDS:
             step = cfg["train"][kind]
-            where = out / "models" / simulator / kind
             overrides = {
                 **step["set"],
                 "dataset": datasets[simulator],
-                "out_dir": str(where),
+                "out_dir": str(out / "models" / simulator / kind),
                 "init_from": cfg["shipped"][kind],
                 "log.progress": False,  # parallel bars would interleave
             }
-            jobs.append((kind, overrides, step["recipe"]))
-            models[simulator][kind] = str(where / f"{kind}.pt")
-    list(in_processes(_train_job, jobs, int(cfg["workers"]), "finished epochs are kept"))
-    for simulator, pair in models.items():
-        for kind, path in pair.items():
-            if not Path(path).is_file():
-                raise RuntimeError(f"sysid-transfer: training {simulator} {kind} left no {path}")
-    return models
+            jobs.append((simulator, kind, step["recipe"], overrides))
+    models: dict[str, dict] = {simulator: {} for simulator in SIMULATORS}
+    kept = "finished epochs are kept"
+    for simulator, kind, path in in_processes(_train_job, jobs, int(cfg["workers"]), kept):
+        if not Path(path).is_file():
+            raise RuntimeError(f"sysid-transfer: training {simulator} {kind} left no {path}")
+        models[simulator][kind] = path
+    return {simulator: {kind: pair[kind] for kind in KINDS} for simulator, pair in models.items()}
 
 
 Cell = tuple[int, int]  # (horizon steps, seed): one `hmpc select` run
@@ -304,10 +311,8 @@ def transfer_table(
 
 def format_transfer(report: Mapping[str, Any]) -> str:
     """``transfer.md``: the three rows per scenario, the targets and the wall times."""
-    head = (
-        "| scenario, horizon | (a) shipped | (b) tuned in the fitted sim "
-        "| (c) tuned in the hidden sim | (b) - (c) | (a) - (c) | target |"
-    )
+    head = "| scenario, horizon | " + " | ".join(LABELS[m] for m in MODELS)
+    head += " | (b) - (c) | (a) - (c) | target |"
     lines = [
         f"Closed loop in the hidden garment ({report['hidden']}), {report['participants']}, "
         f"seeds {report['seeds']}.",
@@ -367,6 +372,7 @@ def run_transfer(cfg: Mapping[str, Any]) -> dict[str, Any]:
     write_json(out / "transfer.json", report)
     plot_transfer(
         report["table"],
+        {m: LABELS[m] for m in MODELS},
         out / "transfer.png",
         f"validation arms in the hidden garment, seeds {report['seeds']}",
     )
