@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -137,6 +138,13 @@ def test_ray_collection_is_the_process_collection(
     assert "ray backend: a local Ray started here (2 CPUs" in capsys.readouterr().err
     assert not ray.is_initialized()
     assert_same_collection(process_collection, tmp_path)
+
+
+def test_a_local_ray_runs_its_workers_at_our_niceness_not_rays_15():
+    ray = pytest.importorskip("ray")
+    assert not ray.is_initialized()  # the backend starts (and stops) this local Ray
+    assert list(Backend("ray", workers=1).run(os.nice, [0], "nothing")) == [os.nice(0)]
+    assert "RAY_worker_niceness" not in os.environ  # set only while Ray starts
 
 
 def test_a_collection_killed_mid_way_resumes_on_ray_to_the_same_dataset(

@@ -38,6 +38,7 @@ import sys
 from collections.abc import Callable, Iterator, Mapping
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
@@ -173,12 +174,13 @@ class Backend:
         ray = import_ray()
         started = not ray.is_initialized()
         if started and self.address is None:  # "local": never a cluster found on this machine
-            ray.init(
-                address="local",
-                num_cpus=self.workers * self.num_cpus_per_worker,
-                include_dashboard=False,
-                log_to_driver=False,
-            )
+            with _workers_at_our_niceness():
+                ray.init(
+                    address="local",
+                    num_cpus=self.workers * self.num_cpus_per_worker,
+                    include_dashboard=False,
+                    log_to_driver=False,
+                )
         elif started:
             ray.init(address=self.address, log_to_driver=False)
         try:
@@ -216,6 +218,23 @@ class Backend:
         finally:
             if started:
                 ray.shutdown()
+
+
+@contextmanager
+def _workers_at_our_niceness() -> Iterator[None]:
+    """A local Ray started inside runs its workers at this process's niceness. Ray's own
+    default is 15 (ray-project/ray#24928): beside any other job on the machine its tasks then
+    get almost no CPU, and a run on this backend stalls where the process backend does not.
+    A ``RAY_worker_niceness`` already in the environment is left as it is."""
+    key = "RAY_worker_niceness"
+    if key in os.environ:
+        yield
+        return
+    os.environ[key] = str(os.nice(0))  # read once, when ray.init starts the raylet
+    try:
+        yield
+    finally:
+        del os.environ[key]
 
 
 def _in_directory(fn: Callable[[T], R], job: T, cwd: str) -> R:
