@@ -24,15 +24,21 @@ env:                      # the "robot": hmpc.envs.DressingConfig fields
 candidates: {from: recipes/mpc.yaml}     # direction names for the segments below
 # A trial: a start (a scenario's start or [x, y, z]), an optional offset [m] added to it, and
 # segments [action, seconds], an action a candidate direction (at candidates.speed, no yaw) or
-# [vx, vy, vz, d_yaw]. Every trial of a set lasts as long. Contact excites the parameters:
-# caught at the fist (stretch), drawn up and over it (friction), draped over the forearm and
-# dragged along it (friction, areal density). The approach runs at 0.2 m/s so that a short
-# trial reaches the arm; a closer start would hang the sleeve on the arm (it diverges).
+# [vx, vy, vz, d_yaw]. Every trial of a set lasts as long (3 s; the short ones end holding
+# still in contact). Contact excites the parameters: caught at the fist (stretch), drawn up and
+# over it (friction), draped over the forearm and dragged along it (friction, areal density).
+# The approach runs at 0.2 m/s so that a short trial reaches the arm; a closer start would hang
+# the sleeve on the arm (it diverges). The last two fit trials and the last held-out one pull
+# the caught seam on and hold it, loading the fabric to the 5-10 N the controller meets before
+# its stop: at 1-1.5 N (the first three) the F/T did not pin stretch down (docs/sysid.md).
 sets:
   fit:
-    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.15, 0.0, 0.0, 0.0], 0.6]]}
-    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [forward_up, 0.6]]}
-    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.05, 0.0], 0.8]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.15, 0.0, 0.0, 0.0], 0.6], [[0.0, 0.0, 0.0, 0.0], 1.4]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [forward_up, 0.6], [[0.0, 0.0, 0.0, 0.0], 1.4]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.05, 0.0], 0.8], [[0.0, 0.0, 0.0, 0.0], 1.4]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.1, 0.0, 0.0, 0.0], 1.4], [[0.05, 0.0, 0.0, 0.0], 0.2], [[0.0, 0.0, 0.0, 0.0], 0.4]]}
+    - {start: catch, offset: [0.0, 0.0, -0.01], segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.1, 0.0, 0.0, 0.0], 1.4], [[0.05, 0.0, 0.0, 0.0], 0.2], [[0.0, 0.0, 0.0, 0.0], 0.4]]}
   heldout:
-    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, 0.0, 0.03, 0.0], 0.8]]}
-    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.08, 0.0], 0.8]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.12, 0.0, 0.03, 0.0], 0.8], [[0.0, 0.0, 0.0, 0.0], 1.4]]}
+    - {start: full_arm, segments: [[[0.2, 0.0, 0.0, 0.0], 0.8], [[0.15, 0.0, -0.08, 0.0], 0.8], [[0.0, 0.0, 0.0, 0.0], 1.4]]}
+    - {start: catch, segments: [[[0.2, 0.0, 0.0, 0.0], 1.0], [[0.1, 0.0, 0.0, 0.0], 1.4], [[0.0, 0.0, 0.0, 0.0], 0.6]]}
