@@ -52,11 +52,27 @@ def test_the_pads_are_the_first_ring_around_the_pinch():
     assert gap.max() < 0.06  # one grid step: 2.1 cm along the sleeve to 5.5 cm on the strip
 
 
-def test_the_gripper_carries_the_weight_with_the_pads_sharing_it():
+def test_a_wider_pad_reach_adds_the_next_rings_and_keeps_the_pinch():
+    """`grasp_pad_reach` r: the pads are every vertex within r grid steps of a pinched one, so
+    reach 2 holds the first ring and the second one round it, the pinch unchanged."""
+    near = build_sleeve(GarmentConfig())
+    wide = build_sleeve(GarmentConfig(grasp_pad_reach=2))
+    assert torch.equal(near.grasp[: near.n_pinned], wide.grasp[: wide.n_pinned])
+    pads_near = set(near.grasp[near.n_pinned :].tolist())
+    pads_wide = set(wide.grasp[wide.n_pinned :].tolist())
+    # 5 pinned rows of one column (strip to sleeve; the strip's edge is the grid's first row):
+    # reach 2 spans columns -2..2 and two more sleeve rings, 5 x 7 vertices
+    assert pads_near < pads_wide and len(pads_wide) == 5 * 7 - 5
+    assert GarmentConfig(grasp_pad_reach=2).topology() != GarmentConfig().topology()
+
+
+@pytest.mark.parametrize("reach", [1, 3])
+def test_the_gripper_carries_the_weight_with_the_pads_sharing_it(reach):
     """Static balance with stiff pads: the gripper reports the whole gown's weight, of which
     the pads' springs (k * offset from their place in the gripper) carry a good share: a pad
-    pull that the reaction bookkeeping missed would show as a missing weight."""
-    garment = dataclasses.replace(HELD, grasp_pad_stiffness=1000.0)
+    pull that the reaction bookkeeping missed would show as a missing weight. Reach 3 puts
+    several dozen vertices in the pads."""
+    garment = dataclasses.replace(HELD, grasp_pad_stiffness=1000.0, grasp_pad_reach=reach)
     solver, x, out = hang(garment)
     mesh = solver.mesh
     assert x.isfinite().all()
@@ -96,6 +112,8 @@ def test_a_bad_pad_stiffness_is_named():
         GarmentConfig(grasp_pad_stiffness=-1.0)
     with pytest.raises(ValueError, match="grasp_pad_stiffness"):
         GarmentConfig(grasp_pad_stiffness=float("nan"))
+    with pytest.raises(ValueError, match="grasp_pad_reach"):
+        GarmentConfig(grasp_pad_reach=0)
 
 
 def test_the_fingers_lie_across_the_fists_front_with_grooves_between():

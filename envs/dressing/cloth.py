@@ -306,7 +306,8 @@ class ClothSolver:
             if g.topology() != self.topology:
                 raise ValueError(
                     f"garment topology {g.topology()} differs from the solver's {self.topology} "
-                    "(n_around, n_rings, strip_rings, grasp_half_width must match in one batch)"
+                    "(n_around, n_rings, strip_rings, grasp_half_width, grasp_pad_reach must "
+                    "match in one batch)"
                 )
         self.garments = list(garments)
         meshes = [_mesh(g) for g in garments]

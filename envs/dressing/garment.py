@@ -18,10 +18,12 @@ Geometry (metres, in the gripper's frame with the armhole's top at the origin):
   fingertip's pinch: the opening hangs from it and faces the fist.
 - The **pads** around the pinch (``grasp_pad_stiffness``): a PR2's fingertips clamp a fold of
   fabric between two pads ~2 cm across, and its arm is compliant, so the opening neither pivots
-  freely about the pinch nor is held rigidly. Every vertex one grid step (a row or a column:
-  2.1 cm along the sleeve to 5.5 cm on the strip's edge) from a pinched one is held at its rest
-  place in the gripper by a zero-length spring of that stiffness: a finite compliance in
-  position and in orientation, whose pull the gripper feels. They are the last entries of
+  freely about the pinch nor is held rigidly. Every vertex within ``grasp_pad_reach`` grid steps
+  (a row or a column: 2.1 cm along the sleeve to 5.5 cm on the strip's edge) of a pinched one
+  is held at its rest place in the gripper by a zero-length spring of that stiffness: a finite
+  compliance in position and in orientation, whose pull the gripper feels. One step is the
+  fingertips' pads; more is fabric gathered in the hand, a hold that keeps a wide arc of the
+  seam in place while it is light and yields when it is loaded. They are the last entries of
   ``SleeveMesh.grasp`` (after the ``n_pinned`` pinned ones).
 
 Material (SI units; woven cotton/poly gown fabric, 120 g/m^2):
@@ -110,6 +112,8 @@ class GarmentConfig:
     # pinched one at its place in the gripper by a spring this stiff; 0: a bare pinch that the
     # opening pivots about.
     grasp_pad_stiffness: float = 0.0
+    # grid steps from a pinched vertex that the pads reach (module doc): 1, the fingertips' pads
+    grasp_pad_reach: int = 1
 
     def __post_init__(self) -> None:
         if self.n_around % 4 != 0 or self.n_around < 8:
@@ -146,10 +150,21 @@ class GarmentConfig:
             raise ValueError(f"GarmentConfig.friction must lie in [0, 2], got {self.friction}")
         if not 0 <= self.grasp_half_width < self.n_around // 4:
             raise ValueError("GarmentConfig.grasp_half_width must lie in [0, n_around / 4)")
+        if not 1 <= self.grasp_pad_reach < self.n_around // 4:
+            raise ValueError(
+                f"GarmentConfig.grasp_pad_reach must lie in [1, n_around / 4), got "
+                f"{self.grasp_pad_reach}"
+            )
 
     def topology(self) -> tuple:
         """What fixes the mesh's connectivity: garments that agree here can share one batch."""
-        return (self.n_around, self.n_rings, self.strip_rings, self.grasp_half_width)
+        return (
+            self.n_around,
+            self.n_rings,
+            self.strip_rings,
+            self.grasp_half_width,
+            self.grasp_pad_reach,
+        )
 
     def material(self) -> torch.Tensor:
         """The per-env parameters (`MATERIAL_FIELDS`) as a float64 vector."""
@@ -283,9 +298,10 @@ def build_sleeve(cfg: GarmentConfig) -> SleeveMesh:
     # The seam's top arc, the sleeve just behind it and the gown strip above it, to its edge.
     grasp = [vid(seam_row, arc), vid(seam_row + 1, inner)]
     grasp += [vid(row, inner) for row in range(seam_row)]
-    # The pads: every vertex within one row and column (columns wrap) of a pinched one.
+    # The pads: every vertex within `grasp_pad_reach` rows and columns (columns wrap) of a
+    # pinched one.
     pinned = torch.isin(grid, torch.cat(grasp))
-    pads = grid[grid_neighbourhood(pinned, 1) & ~pinned]
+    pads = grid[grid_neighbourhood(pinned, cfg.grasp_pad_reach) & ~pinned]
     return SleeveMesh(
         rest_positions=pos,
         mass=mass,
