@@ -7,7 +7,8 @@ the configurations interleaved so that a change of load on a shared machine hits
 Prints JSON: per configuration the median and spread (min, max) of trials per minute over the
 repetitions, and the chunks' own simulation time per trial (the same work on every backend: the
 difference in trials per minute is the backend's start-up, which a longer collection
-amortises).
+amortises), and each configuration's speed relative to one process worker in the same
+repetition (``speed_vs_process_1``).
 
     python benchmarks/backends.py [--trials 16] [--trials-per-chunk 4] [--steps 100] [--reps 3]
 
@@ -78,12 +79,16 @@ def main() -> None:
                 out = Path(tmp) / f"{backend}_{workers}_{rep}"
                 runs[backend, workers].append(run_once(backend, workers, args, out))
     results = []
+    baseline = runs[CONFIGS[0]]  # one process worker: the ratios' reference, rep by rep
     for (backend, workers), reps in runs.items():
         results.append(
             {
                 "backend": backend,
                 "workers": workers,
                 "trials_per_min": spread([args.trials * 60 / r["wall_s"] for r in reps]),
+                "speed_vs_process_1": spread(
+                    [b["wall_s"] / r["wall_s"] for b, r in zip(baseline, reps, strict=True)]
+                ),
                 "wall_s": spread([r["wall_s"] for r in reps]),
                 "chunk_s_per_trial": spread([r["chunk_s"] / args.trials for r in reps]),
             }
