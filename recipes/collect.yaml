@@ -2,7 +2,7 @@
 # Rerunning the same command resumes; chunk i is seeded with seed + i.
 driver: random            # random actions (this recipe) | mpc (recipes/collect_mpc.yaml)
 out_dir: data/dressing
-trials: 4000              # the paper used 10,800; see the README for how long this takes here
+trials: 4000              # the paper used 10,800: 92 min on 2 cores (README, "On a cluster")
 trials_per_chunk: 25      # trials simulated together (one batched env) and written as one chunk
 workers: 2                # processes (one per core)
 backend: process          # process: `workers` spawned processes | ray: one Ray task per chunk
