@@ -42,6 +42,7 @@ import torch
 from hmpc.envs.dressing import native
 from hmpc.envs.dressing.garment import (
     SPRING_GRID,
+    TOPOLOGY_FIELDS,
     GarmentConfig,
     SleeveMesh,
     build_sleeve,
@@ -306,8 +307,7 @@ class ClothSolver:
             if g.topology() != self.topology:
                 raise ValueError(
                     f"garment topology {g.topology()} differs from the solver's {self.topology} "
-                    "(n_around, n_rings, strip_rings, grasp_half_width, grasp_pad_reach must "
-                    "match in one batch)"
+                    f"({', '.join(TOPOLOGY_FIELDS)} must match in one batch)"
                 )
         self.garments = list(garments)
         meshes = [_mesh(g) for g in garments]

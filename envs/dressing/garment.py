@@ -80,6 +80,8 @@ MATERIAL_FIELDS = (
     "opening_radius",
     "grasp_pad_stiffness",
 )
+# The fields that fix the mesh's connectivity: garments that agree on them share one batch.
+TOPOLOGY_FIELDS = ("n_around", "n_rings", "strip_rings", "grasp_half_width", "grasp_pad_reach")
 
 
 @dataclass(frozen=True)
@@ -157,14 +159,9 @@ class GarmentConfig:
             )
 
     def topology(self) -> tuple:
-        """What fixes the mesh's connectivity: garments that agree here can share one batch."""
-        return (
-            self.n_around,
-            self.n_rings,
-            self.strip_rings,
-            self.grasp_half_width,
-            self.grasp_pad_reach,
-        )
+        """What fixes the mesh's connectivity (`TOPOLOGY_FIELDS`): garments that agree here can
+        share one batch."""
+        return tuple(getattr(self, name) for name in TOPOLOGY_FIELDS)
 
     def material(self) -> torch.Tensor:
         """The per-env parameters (`MATERIAL_FIELDS`) as a float64 vector."""
