@@ -9,12 +9,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
 from hmpc.envs.dressing.cloth import ClothSolver, Colliders, SolverConfig
 from hmpc.envs.dressing.env import settled_sleeve
 from hmpc.envs.dressing.garment import GarmentConfig
+from hmpc.envs.dressing.native import ptr
 
 DT = 0.01
 STEP = torch.tensor([[0.001, 0.0, 0.0]])  # gripper travel per 10 ms step: 0.1 m/s along +X
@@ -173,6 +175,36 @@ def test_every_env_wears_its_own_material():
     for _ in range(20):
         alone.step(x1, v1, grasp[:, :1], grasp[:, :1], origin[:1], origin[:1], far(1), DT)
     assert torch.allclose(x1[:, 0], x[:, 0], atol=1e-5)
+
+
+def test_numpy_floats_in_a_garment_step_as_python_floats():
+    """Fields a numpy computation wrote (float64 scalars, as a CMA-ES candidate's) give the same
+    steps, hooked on the rod where friction and damping act: once they made float64 tensors
+    that the C kernels read as float32 bytes and the cloth blew up."""
+    base = GarmentConfig()
+    numpy_made = dataclasses.replace(
+        base, friction=np.float64(base.friction), damping=np.float64(base.damping)
+    )
+    cfg = SolverConfig()
+    ends, steps = [], 800
+    for garment in (base, numpy_made):
+        solver, x = hanging([garment], cfg)
+        v, grasp, origin = torch.zeros_like(x), x[solver.mesh.grasp].clone(), torch.zeros(1, 3)
+        for step in range(steps):  # the first pull runs until the rod holds the seam at 3 N
+            out = solver.step(x, v, grasp, grasp + STEP, origin, origin + STEP, rod(), DT)
+            grasp, origin = grasp + STEP, origin + STEP
+            if not ends and torch.linalg.vector_norm(out.gripper_force) > 3.0:
+                steps = step + 1
+                break
+        ends.append((x.clone(), out.gripper_force.clone()))
+    assert torch.linalg.vector_norm(ends[0][1]) > 3.0 and not out.diverged.any()
+    assert torch.equal(ends[0][0], ends[1][0])
+    assert torch.equal(ends[0][1], ends[1][1])
+
+
+def test_native_kernels_refuse_other_dtypes():
+    with pytest.raises(ValueError, match="float32 or int32.*float64"):
+        ptr(torch.zeros(3, dtype=torch.float64))
 
 
 def far(batch: int) -> Colliders:

@@ -324,8 +324,13 @@ class ClothSolver:
         if self.backend == "torch":
             self._rest = self._rest[:, None]  # (E, 1, B)
             self._w = self._w[:, None]  # (V, 1, B)
-        self.friction = torch.tensor([g.friction for g in garments], device=dev)
-        self.damping = torch.tensor([g.damping for g in garments], device=dev)
+        # float32 whatever the fields hold (a numpy float64 would make a float64 tensor).
+        self.friction = torch.tensor(
+            [float(g.friction) for g in garments], dtype=torch.float32, device=dev
+        )
+        self.damping = torch.tensor(
+            [float(g.damping) for g in garments], dtype=torch.float32, device=dev
+        )
         self.grasp_weight = mass[self._pinned].sum(0)  # (B,)
         self._pad_stiffness = torch.tensor(
             [g.grasp_pad_stiffness for g in garments], dtype=torch.float32, device=dev

@@ -89,4 +89,7 @@ def ptr(t: torch.Tensor) -> int:
     """Address of a contiguous float32/int32 CPU tensor's data (checked: C reads it raw)."""
     if not t.is_contiguous() or t.device.type != "cpu":
         raise ValueError("native kernels need contiguous CPU tensors")
+    if t.dtype not in (torch.float32, torch.int32):
+        # C would read another dtype's bytes as float32 / int32: garbage, not an error.
+        raise ValueError(f"native kernels need float32 or int32 tensors, got {t.dtype}")
     return t.data_ptr()
