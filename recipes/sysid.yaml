@@ -14,6 +14,10 @@ weights: {force: 1.0, torque: 100.0}   # per channel, on the MSE in N^2 and (N m
 loss_window_s: 0.01           # the loss compares means over windows this long (0.01: every step)
 heldout_window_s: 0.5         # the held-out measure (fit.json's *_window_rmse, recovery's
                               # window_rmse_ratio): RMSE of F/T means over windows this long
+chaos_ensemble: 16            # the defaults, fit and truth also scored as this many copies
+                              # moved by +-1e-6: where contact is chaotic the exact truth replays
+                              # its own recording bit for bit and no other simulator can; the
+                              # copies' mean error is the floor (recovery's *_to_chaos_floor)
 replay: path                  # the gripper follows the recorded positions and yaw (what the robot
                               # did); command: the recorded actions (exact without velocity noise)
 # GarmentConfig material fields (envs/dressing/garment.py MATERIAL_FIELDS): bounds, scale

@@ -110,6 +110,7 @@ def test_shipped_recipes_are_valid(monkeypatch):
         ({"profile": {"move": 1.5}}, r"profile.move must lie in \(0, 1\)"),
         ({"profile": {"rise": 0}}, "profile.rise must be a number > 0"),
         ({"profile": {"step": 0.1}}, "unknown sysid.profile key"),
+        ({"chaos_ensemble": -1}, "chaos_ensemble must be an int >= 0"),
     ],
 )
 def test_bad_sysid_recipe_names_the_problem(tmp_path, changes, message):
@@ -514,6 +515,50 @@ def test_the_windowed_measure_scores_levels_against_the_noise_floor(
     assert (tmp_path / "run" / "profile.png").stat().st_size > 0
     with pytest.raises(UserError, match="heldout_window_s 1.0 s is longer than the fit trials"):
         fit_module.run_sysid(recipe | {"heldout_window_s": 1.0, "out_dir": str(tmp_path / "x")})
+
+
+class ChaoticReplayer(SmoothReplayer):
+    """SmoothReplayer's replays plus a slip of ``CHAOS`` [N, N m] on every step for every garment
+    but the exact truth (friction 0.6, stretch 1e4): a contact the parameters move chaotically,
+    whose recording only the bit-exact truth replays."""
+
+    CHAOS = 0.06
+
+    def score(self, garments, trials, weights):
+        out = super().score(garments, trials, weights)
+        exact = torch.tensor([g.friction == 0.6 and g.stretch_stiffness == 1e4 for g in garments])
+        out["simulated"][~exact, ..., 7:] += self.CHAOS
+        errors = channel_errors(out["simulated"], trials[keys.MEASUREMENT])
+        return out | {f"{c}_rmse": e for c, e in errors.items()}
+
+
+def test_the_chaos_floor_is_the_truths_error_under_a_nudge_no_measurement_sees(
+    tmp_path, quadratic, monkeypatch
+):
+    # Over 0.2 s windows the exact truth misses by the floor (0.02) alone, any nudged copy of it
+    # by 0.02 + 0.06, and a fit off by d in friction by 0.02 + d + 0.06.
+    monkeypatch.setattr(fit_module, "Replayer", ChaoticReplayer)
+    recipe = _small_recipe(tmp_path, quadratic, "run", 12) | {"heldout_window_s": 0.2}
+    report = fit_module.run_sysid(recipe)
+    offset = abs(report["parameters"]["fitted"]["friction"] - 0.6)
+    truth = report["fit"]["truth"]
+    assert truth["force_window_rmse"] == pytest.approx(0.02, rel=1e-5)
+    ensemble = truth["chaos_ensemble"]
+    assert ensemble["copies"] == 16 and ensemble["diverged"] == 0
+    assert ensemble["force_window_rmse"]["mean"] == pytest.approx(0.08, rel=1e-4)
+    assert ensemble["force_window_rmse"]["std"] < 1e-5  # the nudges themselves add ~1e-6
+    fitted = report["fit"]["fitted"]["chaos_ensemble"]["force_window_rmse"]["mean"]
+    assert fitted == pytest.approx(0.08 + offset, rel=1e-3)
+    ratios = report["recovery"]
+    assert ratios["window_rmse_ratio"]["force"] == pytest.approx((0.08 + offset) / 0.02, rel=1e-3)
+    to_floor = ratios["window_rmse_ratio_to_chaos_floor"]["force"]
+    assert to_floor == pytest.approx((0.08 + offset) / 0.08, rel=1e-3)
+    assert to_floor < 1.2 < ratios["window_rmse_ratio"]["force"]
+    assert (tmp_path / "run" / "chaos_floor.png").stat().st_size > 0
+    # Without copies, neither the ensembles nor their ratios are reported.
+    off = fit_module.run_sysid(recipe | {"chaos_ensemble": 0, "out_dir": str(tmp_path / "off")})
+    assert "chaos_ensemble" not in off["fit"]["truth"]
+    assert "window_rmse_ratio_to_chaos_floor" not in off["recovery"]
 
 
 def test_the_profile_of_a_quadratic_has_its_minimum_at_the_optimum_and_its_curvature(quadratic):

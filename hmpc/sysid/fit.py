@@ -18,6 +18,15 @@ over windows of ``heldout_window_s`` (the held-out measure: a garment sets the f
 over a stretch of a trial smoothly and the timing of each fold and slip chaotically). On noisy
 recordings the hidden garment's error is the noise floor, and ``recovery`` the ratios to it.
 
+Chaotic contact (``chaos_ensemble``): where a hooked seam slips at moments that one part in a
+million of a parameter moves, the hidden garment replays its recording bit for bit and the same
+garment moved by 1e-6 does not (its windowed error ~4x the exact one's on the loaded trials):
+the exact replay is a floor that no other simulator, not even the truth computed differently,
+can reach. So the defaults, the fit and the hidden garment are also scored as ensembles of
+copies moved by +-1e-6 (`nudged_copies`, the same signs for each), and ``recovery``'s
+``*_to_chaos_floor`` ratios compare the ensembles' mean errors: the fit's error against the
+error of the truth itself under a change no measurement could see (docs/sysid.md).
+
 Identifiability (``profile``, :func:`profiles`, :func:`pinned`): the fit's loss along each
 parameter through the optimum, the others held there, at ``points`` values across its bounds
 in its own scale and at the optimum moved by +-``move``; F/T pins a parameter down when each
@@ -86,6 +95,7 @@ SYSID_KEYS = {
     "loss_window_s",
     "heldout_window_s",
     "profile",
+    "chaos_ensemble",
 }
 # What a resumed run must share with the run that wrote the state.
 RUN_IDENTITY = (
@@ -99,6 +109,8 @@ PROFILE_DEFAULTS = {"points": 9, "move": 0.1, "rise": 0.25}
 WINDOWS = {"loss_window_s": keys.CONTROL_DT, "heldout_window_s": 0.5}
 # The truth with every fitted parameter times (1 + NUDGE), scored beside it in fit.json.
 NUDGED, NUDGE = "truth_nudged", 1e-6
+# Scores of a garment's ensemble of nudged copies (fit.json, under each scored garment).
+CHAOS = "chaos_ensemble"
 
 
 def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
@@ -108,7 +120,13 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     missing = {"out_dir", "trials", "generations", "population", "parameters"} - set(cfg)
     if missing:
         raise UserError(f"sysid recipe is missing {sorted(missing)}")
-    for key, minimum in (("generations", 1), ("population", 2), ("landscape_points", 0)):
+    cfg[CHAOS] = cfg.get(CHAOS, 16)
+    for key, minimum in (
+        ("generations", 1),
+        ("population", 2),
+        ("landscape_points", 0),
+        (CHAOS, 0),
+    ):
         value = cfg.get(key, minimum)
         if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
             raise UserError(f"sysid.{key} must be an int >= {minimum}, got {value!r}")
@@ -354,20 +372,35 @@ def finish(
         "generations": _generations(out),
         "heldout_window_s": cfg["heldout_window_s"],
     }
+    copies = cfg[CHAOS]
+    ensembles = {
+        name: nudged_copies(garments[name], space.names, copies)
+        for name in ("default", "fitted", "truth")
+        if copies and name in garments
+    }
     replays = {}
     for set_name, set_trials in sets.items():
-        scored = replayer.score(list(garments.values()), set_trials, weights)
+        every = list(garments.values()) + [g for e in ensembles.values() for g in e]
+        scored = replayer.score(every, set_trials, weights)
         windowed = channel_errors(scored["simulated"], set_trials[keys.MEASUREMENT], measure)
-        replays[set_name] = scored["simulated"]
+        errors = {f"{c}_rmse": scored[f"{c}_rmse"] for c in CHANNELS}
+        errors |= {f"{c}_window_rmse": windowed[c] for c in CHANNELS}
+        replays[set_name] = scored["simulated"][: len(garments)]
         report[set_name] = {
             name: {
                 "loss": float(scored["loss"][i]),
-                **{f"{c}_rmse": float(scored[f"{c}_rmse"][i]) for c in CHANNELS},
-                **{f"{c}_window_rmse": float(windowed[c][i]) for c in CHANNELS},
+                **{key: float(e[i]) for key, e in errors.items()},
                 "diverged": bool(scored["diverged"][i]),
             }
             for i, name in enumerate(garments)
         }
+        for j, name in enumerate(ensembles):
+            rows = slice(len(garments) + j * copies, len(garments) + (j + 1) * copies)
+            report[set_name][name][CHAOS] = {
+                "copies": copies,
+                **{key: _mean_std(e[rows]) for key, e in errors.items()},
+                "diverged": int(scored["diverged"][rows].sum()),
+            }
     settings = cfg["profile"]
     if settings["points"]:
         loss0 = report["fit"]["fitted"]["loss"]
@@ -398,6 +431,8 @@ def finish(
             out / f"ft_{set_name}.png",
             title=f"{set_name} trials: recorded vs simulated F/T",
         )
+    if ensembles:
+        plots.plot_chaos_floor(report, out / "chaos_floor.png")
     (out / "fit.json").write_text(json.dumps(report, indent=1))
     return report
 
@@ -409,7 +444,9 @@ def recovery(
     truth (1.0: as good as the simulator with the hidden parameters, whose error on noisy
     recordings is the noise floor) and fitted / truth moved by one part in a million (the same
     where the F/T is smooth in the parameters, nearer 1 where it is chaotic), of the per-step
-    RMSE (``rmse_ratio*``) and of the windowed one (``window_rmse_ratio*``, the target).
+    RMSE (``rmse_ratio*``) and of the windowed one (``window_rmse_ratio*``); with ensembles of
+    nudged copies (module doc), the ratios of their mean errors (``*_to_chaos_floor``;
+    ``window_rmse_ratio_to_chaos_floor`` is the held-out target where contact is chaotic).
 
     With profiles, the parameters F/T pins down (``required``: their recovery within the
     profile's ``move`` is what a fit must meet, ``met``; None when none is pinned)."""
@@ -428,6 +465,11 @@ def recovery(
             out[f"{prefix}_to_nudged_truth"] = {
                 c: scored["fitted"][f"{c}_{error}"] / scored[NUDGED][f"{c}_{error}"]
                 for c in CHANNELS
+            }
+        if CHAOS in scored["fitted"] and CHAOS in scored["truth"]:
+            fit_e, truth_e = scored["fitted"][CHAOS], scored["truth"][CHAOS]
+            out[f"{prefix}_to_chaos_floor"] = {
+                c: fit_e[f"{c}_{error}"]["mean"] / truth_e[f"{c}_{error}"]["mean"] for c in CHANNELS
             }
     if "profile" in report:
         tolerance = report["profile"]["move"]
@@ -547,6 +589,35 @@ def pinned(
     }
 
 
+def nudged_copies(
+    garment: GarmentConfig, names: Sequence[str], count: int, seed: int = 0
+) -> list[GarmentConfig]:
+    """``count`` copies of ``garment`` with each field of ``names`` times 1 +- `NUDGE`, the
+    signs drawn from ``seed`` (so every garment's copies move the same way).
+
+    Example:
+        >>> garment = GarmentConfig(friction=0.5, damping=2.0)
+        >>> copies = nudged_copies(garment, ["friction", "damping"], 3)
+        >>> [(round(g.friction * 2e6 - 1e6), round(g.damping * 5e5 - 1e6)) for g in copies]
+        [(1, 1), (1, -1), (-1, -1)]
+    """
+    signs = np.random.default_rng(seed).choice([-1.0, 1.0], size=(count, len(names)))
+    return [
+        dataclasses.replace(
+            garment,
+            **{
+                n: float(getattr(garment, n) * (1 + NUDGE * s))
+                for n, s in zip(names, row, strict=True)
+            },
+        )
+        for row in signs
+    ]
+
+
+def _mean_std(values: torch.Tensor) -> dict[str, float]:
+    return {"mean": float(values.mean()), "std": float(values.std()) if len(values) > 1 else 0.0}
+
+
 def _losses_along(
     space: ParameterSpace,
     center: Mapping[str, float],
@@ -656,4 +727,12 @@ class _RunLog:
             self.run = None
 
 
-__all__ = ["Replayer", "check_sysid_config", "penalised", "pinned", "profiles", "run_sysid"]
+__all__ = [
+    "Replayer",
+    "check_sysid_config",
+    "nudged_copies",
+    "penalised",
+    "pinned",
+    "profiles",
+    "run_sysid",
+]

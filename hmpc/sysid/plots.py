@@ -130,6 +130,36 @@ def plot_profiles(
     plt.close(fig)
 
 
+def plot_chaos_floor(report: Mapping[str, Any], path: Path) -> None:
+    """Windowed F/T error per set (``fit.json``'s ``fit`` and ``heldout``) of each scored
+    garment's exact replay (dots) and of its ensemble of copies nudged by one part in a
+    million (bars: mean, one standard deviation), force and torque side by side: where
+    contact is chaotic the exact truth sits far below its own ensemble."""
+    sets = [name for name in ("fit", "heldout") if name in report]
+    channels = (("force", "N"), ("torque", "N m"))
+    fig, axes = plt.subplots(1, 2, figsize=(8.4, 3.4), squeeze=False)
+    for ax, (channel, unit) in zip(axes[0], channels, strict=True):
+        key = f"{channel}_window_rmse"
+        garments = [g for g in report[sets[0]] if g != "truth_nudged"]
+        width = 0.8 / len(sets)
+        for i, set_name in enumerate(sets):
+            xs = [k + (i - (len(sets) - 1) / 2) * width for k in range(len(garments))]
+            rows = [report[set_name][g] for g in garments]
+            ax.plot(xs, [r[key] for r in rows], "o", color=f"C{i}", ms=5)
+            for x, r in zip(xs, rows, strict=True):
+                if "chaos_ensemble" in r:
+                    e = r["chaos_ensemble"][key]
+                    ax.bar(x, e["mean"], width * 0.9, yerr=e["std"], color=f"C{i}", alpha=0.35)
+            ax.plot([], [], "s", color=f"C{i}", alpha=0.5, label=f"{set_name}")
+        ax.plot([], [], "o", color="0.3", label="exact replay")
+        ax.set_xticks(range(len(garments)), garments)
+        ax.set_ylabel(f"{channel}, RMSE of {report['heldout_window_s']:g} s means [{unit}]")
+        ax.legend(fontsize=7, title="bars: nudged ensemble", title_fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def plot_transfer(
     table: Mapping[str, Mapping[str, Any]], labels: Mapping[str, str], path: Path, title: str
 ) -> None:
