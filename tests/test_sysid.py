@@ -555,6 +555,12 @@ def test_the_chaos_floor_is_the_truths_error_under_a_nudge_no_measurement_sees(
     assert to_floor == pytest.approx((0.08 + offset) / 0.08, rel=1e-3)
     assert to_floor < 1.2 < ratios["window_rmse_ratio"]["force"]
     assert (tmp_path / "run" / "chaos_floor.png").stat().st_size > 0
+    # The profile's threshold: the optimum's nudged copies' losses (mean + 2 std) where higher.
+    copies_loss = report["fit"]["fitted"]["chaos_ensemble"]["loss"]
+    band = copies_loss["mean"] + 2 * copies_loss["std"]
+    assert report["profile"]["chaos_band"] == pytest.approx(band)
+    loss0 = report["fit"]["fitted"]["loss"]
+    assert report["profile"]["threshold"] == pytest.approx(max(1.25 * loss0, band))
     # Without copies, neither the ensembles nor their ratios are reported.
     off = fit_module.run_sysid(recipe | {"chaos_ensemble": 0, "out_dir": str(tmp_path / "off")})
     assert "chaos_ensemble" not in off["fit"]["truth"]
@@ -584,6 +590,13 @@ def test_the_profile_of_a_quadratic_has_its_minimum_at_the_optimum_and_its_curva
     # Stretch: the whole range where 1e-3 ln(v / 0.5)^2 stays under 25 % of the floor.
     within = [v for v in stretch["values"] if 1e-3 * math.log(v / 0.5) ** 2 <= 0.0025]
     assert stretch["interval"] == pytest.approx([0.2, max(within)]) and max(within) > 1.8
+    # A chaos band above the moves' losses (0.0136): the data no longer tell them from the optimum.
+    for band, pinned_down in ((0.013, True), (0.014, False)):
+        banded = fit_module.profiles(
+            space, optimum, 0.01, settings, replayer, trials, {"force": 1.0}, band
+        )["friction"]
+        assert banded["identifiable"] is pinned_down
+    assert banded["interval"] == pytest.approx([0.54, 0.66])
 
 
 def test_a_profile_with_a_second_minimum_or_a_bound_at_the_optimum():

@@ -30,8 +30,9 @@ error of the truth itself under a change no measurement could see (docs/sysid.md
 Identifiability (``profile``, :func:`profiles`, :func:`pinned`): the fit's loss along each
 parameter through the optimum, the others held there, at ``points`` values across its bounds
 in its own scale and at the optimum moved by +-``move``; F/T pins a parameter down when each
-such move raises the loss by at least ``rise`` (relative) and no value farther away scores
-below that. Recovery within ``move`` is then required of the pinned parameters only.
+such move raises the loss by at least ``rise`` (relative), and above the chaos band (what the
+optimum's own nudged copies score: mean + 2 std), and no value farther away scores below that.
+Recovery within ``move`` is then required of the pinned parameters only.
 
 Outputs in ``out_dir``: ``log.jsonl`` (one record per generation), ``state.pkl`` (the CMA-ES
 state; rerunning the same command resumes from it, and a larger ``generations`` extends a finished
@@ -398,16 +399,23 @@ def finish(
             rows = slice(len(garments) + j * copies, len(garments) + (j + 1) * copies)
             report[set_name][name][CHAOS] = {
                 "copies": copies,
+                "loss": _mean_std(scored["loss"][rows]),
                 **{key: _mean_std(e[rows]) for key, e in errors.items()},
                 "diverged": int(scored["diverged"][rows].sum()),
             }
     settings = cfg["profile"]
     if settings["points"]:
         loss0 = report["fit"]["fitted"]["loss"]
+        # What the optimum itself scores under nudges no measurement sees: a move must rise
+        # above that band too, or the profile reads chaos as identifiability.
+        chaos = report["fit"]["fitted"].get(CHAOS)
+        band = chaos["loss"]["mean"] + 2 * chaos["loss"]["std"] if chaos else None
         report["profile"] = {
             **settings,
             "loss_at_optimum": loss0,
-            "parameters": profiles(space, best, loss0, settings, replayer, trials, weights),
+            "chaos_band": band,
+            "threshold": max((1 + settings["rise"]) * loss0, band or 0.0),
+            "parameters": profiles(space, best, loss0, settings, replayer, trials, weights, band),
         }
         plots.plot_profiles(
             report["profile"], report["parameters"].get("truth"), out / "profile.png"
@@ -509,11 +517,12 @@ def profiles(
     replayer: Replayer,
     trials: TensorDict,
     weights: Mapping[str, float],
+    band: float | None = None,
 ) -> dict[str, Any]:
     """Per parameter, the fit's loss along it through the ``optimum`` (a unit-cube point, the
     others held there): ``settings['points']`` values across its bounds in its own scale and the
     optimum's value times 1 -+ ``settings['move']`` (clipped to the bounds), one batch per
-    parameter; with what :func:`pinned` makes of them."""
+    parameter; with what :func:`pinned` makes of them (``band``: its chaos band)."""
     at_optimum = space.to_values(optimum)
     points, move = settings["points"], settings["move"]
     out = {}
@@ -537,6 +546,7 @@ def profiles(
                 list(zip(moved, loss[points:], strict=True)),
                 move,
                 settings["rise"],
+                band,
             ),
         }
     return out
@@ -549,16 +559,18 @@ def pinned(
     moved: Sequence[tuple[float, float]],
     move: float,
     rise: float,
+    band: float | None = None,
 ) -> dict[str, Any]:
     """What a profile says of its parameter: ``grid`` and ``moved`` are (value, loss) pairs
     across the bounds and at ``optimum`` times 1 -+ ``move`` (a side clipped onto the optimum
-    by a bound is left out).
+    by a bound is left out). The threshold is ``(1 + rise) * optimum_loss``, or the chaos
+    ``band`` where that is higher (the losses of the optimum nudged by 1e-6: mean + 2 std).
 
     - ``rise``: the smaller relative loss rise of the two moves (None at a zero loss);
     - ``curvature``: d^2 loss / dx^2 at x = value / optimum = 1, the central difference of the
       moves (None when a bound clipped one): a quadratic ``a (v - v*)^2`` gives ``2 a v*^2``;
-    - ``interval``: the values of the profile scoring at most ``(1 + rise) * optimum_loss``,
-      the range the data cannot tell from the optimum (at the grid's resolution);
+    - ``interval``: the values of the profile scoring at most the threshold, the range the
+      data cannot tell from the optimum (at the grid's resolution);
     - ``identifiable``: every move and every grid value farther than the move from the
       optimum scores above that: F/T pins the parameter down to +-``move``.
 
@@ -568,8 +580,10 @@ def pinned(
         >>> out = pinned(0.6, 0.01, grid, moved, move=0.1, rise=0.25)
         >>> round(out["rise"], 3), round(out["curvature"], 3), out["interval"], out["identifiable"]
         (0.36, 0.72, [0.6, 0.6], True)
+        >>> pinned(0.6, 0.01, grid, moved, move=0.1, rise=0.25, band=0.05)["identifiable"]
+        False
     """
-    threshold = (1 + rise) * optimum_loss
+    threshold = max((1 + rise) * optimum_loss, band or 0.0)
     sides = [(v, loss) for v, loss in moved if v != optimum]
     far = [loss for v, loss in grid if abs(v - optimum) > move * abs(optimum)]
     near = [v for v, loss in (*grid, *sides) if loss <= threshold] + [optimum]

@@ -101,7 +101,7 @@ def plot_profiles(
     parameter to count as pinned down (dotted) and, for simulated recordings, the truth."""
     curves = profile["parameters"]
     loss0 = profile["loss_at_optimum"]
-    threshold = (1 + profile["rise"]) * loss0
+    threshold = profile.get("threshold", (1 + profile["rise"]) * loss0)
     fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.3), squeeze=False)
     for ax, (name, curve) in zip(axes[0], curves.items(), strict=True):
         v0 = curve["optimum"]
@@ -109,7 +109,10 @@ def plot_profiles(
         ax.plot(curve["values"], curve["loss"], "o-", ms=3, label="profile")
         ax.plot(curve["moved_values"], curve["moved_loss"], "s", color="C0", ms=5)
         ax.plot([v0], [loss0], "*", color="C3", ms=10, label="optimum")
-        ax.axhline(threshold, color="0.4", ls=":", lw=1, label=f"+{profile['rise']:.0%} loss")
+        label = f"+{profile['rise']:.0%} loss"
+        if threshold > (1 + profile["rise"]) * loss0:
+            label = "chaos band"
+        ax.axhline(threshold, color="0.4", ls=":", lw=1, label=label)
         if truth is not None:
             ax.axvline(truth[name], color="k", ls="--", lw=1, label="truth")
         ax.set_xscale(curve["scale"])
