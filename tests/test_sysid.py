@@ -376,11 +376,17 @@ class QuadraticReplayer:
     """Scores garments by their squared distance to a target friction and stiffness."""
 
     def __init__(
-        self, config: DressingConfig, device: str = "cpu", mode: str = "path", loss_window: int = 1
+        self,
+        config: DressingConfig,
+        device: str = "cpu",
+        mode: str = "path",
+        loss_window: int = 1,
+        copies: int = 0,
+        nudge=(),
     ) -> None:
-        self.config = config
+        self.config, self.copies = config, copies
 
-    def score(self, garments, trials, weights):
+    def score(self, garments, trials, weights, copies=None):
         f = torch.tensor([g.friction for g in garments], dtype=torch.float64)
         s = torch.tensor([math.log(g.stretch_stiffness / 1e4) for g in garments])
         loss = (f - 0.6) ** 2 + s**2
@@ -473,7 +479,7 @@ class SmoothReplayer(QuadraticReplayer):
 
     FLOOR_LOSS, WEAK, FLOOR, SLIP = 0.01, 1e-3, 0.02, 0.05
 
-    def score(self, garments, trials, weights):
+    def score(self, garments, trials, weights, copies=None):
         f = torch.tensor([g.friction for g in garments], dtype=torch.float64)
         s = torch.tensor([math.log(g.stretch_stiffness / 1e4) for g in garments])
         recorded = trials[keys.MEASUREMENT]
@@ -524,7 +530,7 @@ class ChaoticReplayer(SmoothReplayer):
 
     CHAOS = 0.06
 
-    def score(self, garments, trials, weights):
+    def score(self, garments, trials, weights, copies=None):
         out = super().score(garments, trials, weights)
         exact = torch.tensor([g.friction == 0.6 and g.stretch_stiffness == 1e4 for g in garments])
         out["simulated"][~exact, ..., 7:] += self.CHAOS

@@ -74,6 +74,7 @@ from hmpc.sysid.replay import (
     load_trials,
     make_replay_env,
     replay,
+    synthetic_nll,
     weighted_loss,
 )
 
@@ -97,11 +98,13 @@ SYSID_KEYS = {
     "heldout_window_s",
     "profile",
     "chaos_ensemble",
+    "loss",
+    "loss_copies",
 }
 # What a resumed run must share with the run that wrote the state.
 RUN_IDENTITY = (
     "trials", "population", "sigma0", "seed", "weights", "parameters", "env", "replay",
-    "loss_window_s",
+    "loss_window_s", "loss", "loss_copies",
 )  # fmt: skip
 WANDB_KEYS = {"mode", "project"}
 # Identifiability (module doc): values across the bounds, the relative move and the loss rise.
@@ -112,6 +115,8 @@ WINDOWS = {"loss_window_s": keys.CONTROL_DT, "heldout_window_s": 0.5}
 NUDGED, NUDGE = "truth_nudged", 1e-6
 # Scores of a garment's ensemble of nudged copies (fit.json, under each scored garment).
 CHAOS = "chaos_ensemble"
+# The fit's loss: squared F/T error of one replay, or the synthetic likelihood of K nudged ones.
+LOSSES = ("mse", "synthetic_likelihood")
 
 
 def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
@@ -122,11 +127,15 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if missing:
         raise UserError(f"sysid recipe is missing {sorted(missing)}")
     cfg[CHAOS] = cfg.get(CHAOS, 16)
+    cfg["loss"], cfg["loss_copies"] = cfg.get("loss", "mse"), cfg.get("loss_copies", 8)
+    if cfg["loss"] not in LOSSES:
+        raise UserError(f"sysid.loss must be one of {list(LOSSES)}, got {cfg['loss']!r}")
     for key, minimum in (
         ("generations", 1),
         ("population", 2),
         ("landscape_points", 0),
         (CHAOS, 0),
+        ("loss_copies", 2),
     ):
         value = cfg.get(key, minimum)
         if not isinstance(value, int) or isinstance(value, bool) or value < minimum:
@@ -213,13 +222,23 @@ def replay_config(cfg: Mapping[str, Any]) -> DressingConfig:
 class Replayer:
     """Replays recorded trials for lists of garments (``mode``: `hmpc.sysid.replay.REPLAYS`);
     one env per batch size, kept. Its loss compares means over windows of ``loss_window``
-    steps (1: every step)."""
+    steps (1: every step); with ``copies`` >= 2 it is the synthetic likelihood of that many
+    replays per garment, the garment itself and copies with the ``nudge`` fields moved by
+    +-1e-6 (`nudged_copies`)."""
 
     def __init__(
-        self, config: DressingConfig, device: str = "cpu", mode: str = "path", loss_window: int = 1
+        self,
+        config: DressingConfig,
+        device: str = "cpu",
+        mode: str = "path",
+        loss_window: int = 1,
+        copies: int = 0,
+        nudge: Sequence[str] = (),
     ) -> None:
+        if copies == 1 or copies < 0 or (copies and not nudge):
+            raise ValueError("copies: 0 (one replay) or >= 2 with the fields to nudge")
         self.config, self.device, self.mode = config, device, mode
-        self.loss_window = loss_window
+        self.loss_window, self.copies, self.nudge = loss_window, copies, list(nudge)
         self._envs: dict[int, DressingEnv] = {}
 
     def __call__(
@@ -231,20 +250,31 @@ class Replayer:
         return replay(self._envs[batch], garments, trials, self.mode)
 
     def score(
-        self, garments: Sequence[GarmentConfig], trials: TensorDict, weights: Mapping[str, float]
+        self,
+        garments: Sequence[GarmentConfig],
+        trials: TensorDict,
+        weights: Mapping[str, float],
+        copies: int | None = None,
     ) -> dict[str, Any]:
         """Per garment: ``loss`` (G,), each channel's per-step RMSE, ``diverged`` (G,) and the
-        replays."""
-        simulated, diverged = self(garments, trials)
+        replays (with copies: those of the garment itself; ``copies`` overrides the
+        replayer's, 0 for one replay each)."""
+        copies = self.copies if copies is None else copies
         recorded = trials["measurement"]
+        if copies:
+            every = [c for g in garments for c in (g, *nudged_copies(g, self.nudge, copies - 1))]
+            replays, diverged = self(every, trials)
+            replays = replays.unflatten(0, (len(garments), copies))
+            simulated = replays[:, 0]
+            loss = synthetic_nll(replays, recorded, self.loss_window, weights)
+            diverged = diverged.unflatten(0, (len(garments), copies)).flatten(1)
+        else:
+            simulated, diverged = self(garments, trials)
+            windowed = channel_errors(simulated, recorded, self.loss_window)
+            loss = weighted_loss(windowed, weights)
         errors = channel_errors(simulated, recorded)
-        windowed = (
-            errors
-            if self.loss_window == 1
-            else channel_errors(simulated, recorded, self.loss_window)
-        )
         return {
-            "loss": weighted_loss(windowed, weights),
+            "loss": loss,
             **{f"{name}_rmse": e for name, e in errors.items()},
             "diverged": diverged.any(1),
             "simulated": simulated,
@@ -280,7 +310,10 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
         sets["heldout"] = load_trials(cfg["heldout"])
     window = window_steps(cfg, "loss_window_s", {"fit": trials})
     window_steps(cfg, "heldout_window_s", sets)  # before the fit, not after it
-    replayer = Replayer(config, cfg.get("device", "cpu"), cfg["replay"], window)
+    copies = cfg["loss_copies"] if cfg["loss"] == "synthetic_likelihood" else 0
+    replayer = Replayer(
+        config, cfg.get("device", "cpu"), cfg["replay"], window, copies, space.names
+    )
     x0 = space.to_unit(space.values_of(base, base))
     if ((x0 < 0) | (x0 > 1)).any():
         bad = [n for n, x in zip(space.names, x0, strict=True) if not 0 <= x <= 1]
@@ -382,14 +415,17 @@ def finish(
     replays = {}
     for set_name, set_trials in sets.items():
         every = list(garments.values()) + [g for e in ensembles.values() for g in e]
-        scored = replayer.score(every, set_trials, weights)
+        scored = replayer.score(every, set_trials, weights, copies=0)
+        loss = scored["loss"]  # the squared error of one replay, every garment and copy
+        if replayer.copies:  # the run's own loss, the synthetic likelihood, for the garments
+            loss = replayer.score(list(garments.values()), set_trials, weights)["loss"]
         windowed = channel_errors(scored["simulated"], set_trials[keys.MEASUREMENT], measure)
         errors = {f"{c}_rmse": scored[f"{c}_rmse"] for c in CHANNELS}
         errors |= {f"{c}_window_rmse": windowed[c] for c in CHANNELS}
         replays[set_name] = scored["simulated"][: len(garments)]
         report[set_name] = {
             name: {
-                "loss": float(scored["loss"][i]),
+                "loss": float(loss[i]),
                 **{key: float(e[i]) for key, e in errors.items()},
                 "diverged": bool(scored["diverged"][i]),
             }
@@ -408,13 +444,15 @@ def finish(
         loss0 = report["fit"]["fitted"]["loss"]
         # What the optimum itself scores under nudges no measurement sees: a move must rise
         # above that band too, or the profile reads chaos as identifiability.
-        chaos = report["fit"]["fitted"].get(CHAOS)
+        # (The synthetic likelihood charges that spread itself: no band.)
+        chaos = report["fit"]["fitted"].get(CHAOS) if not replayer.copies else None
         band = chaos["loss"]["mean"] + 2 * chaos["loss"]["std"] if chaos else None
+        threshold = loss0 + settings["rise"] * abs(loss0)
         report["profile"] = {
             **settings,
             "loss_at_optimum": loss0,
             "chaos_band": band,
-            "threshold": max((1 + settings["rise"]) * loss0, band or 0.0),
+            "threshold": max(threshold, band) if band is not None else threshold,
             "parameters": profiles(space, best, loss0, settings, replayer, trials, weights, band),
         }
         plots.plot_profiles(
@@ -583,7 +621,9 @@ def pinned(
         >>> pinned(0.6, 0.01, grid, moved, move=0.1, rise=0.25, band=0.05)["identifiable"]
         False
     """
-    threshold = max((1 + rise) * optimum_loss, band or 0.0)
+    # Relative to |loss| (a synthetic likelihood may be negative), or the band where higher.
+    threshold = optimum_loss + rise * abs(optimum_loss)
+    threshold = max(threshold, band) if band is not None else threshold
     sides = [(v, loss) for v, loss in moved if v != optimum]
     far = [loss for v, loss in grid if abs(v - optimum) > move * abs(optimum)]
     near = [v for v, loss in (*grid, *sides) if loss <= threshold] + [optimum]
@@ -591,10 +631,12 @@ def pinned(
         math.isclose(v, optimum * (1 + step), rel_tol=1e-9)
         for (v, _), step in zip(sides, (-move, move), strict=True)
     )
-    relative = sides and optimum_loss > 0
+    relative = sides and optimum_loss != 0
     curvature = (sides[0][1] + sides[1][1] - 2 * optimum_loss) / move**2 if unclipped else None
     return {
-        "rise": min(loss for _, loss in sides) / optimum_loss - 1 if relative else None,
+        "rise": (min(loss for _, loss in sides) - optimum_loss) / abs(optimum_loss)
+        if relative
+        else None,
         "curvature": curvature,
         "interval": [min(near), max(near)],
         "identifiable": bool(sides)

@@ -30,6 +30,7 @@ Example:
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -179,6 +180,60 @@ def channel_errors(
     return out
 
 
+def synthetic_nll(
+    simulated: torch.Tensor,
+    recorded: torch.Tensor,
+    window: int,
+    weights: Mapping[str, float],
+) -> torch.Tensor:
+    """(G,) negative log synthetic likelihood (Wood 2010) of the (N, T, 13) recording under each
+    garment's K replays (G, K, N, T, 13), per summary.
+
+    The summaries are the F/T means over consecutive windows of ``window`` steps, each channel
+    scaled by the square root of its weight; each is taken as a Gaussian with the K replays'
+    mean and variance, the variance floored by the recording's own white-noise level over a
+    window (half the variance of its step-to-step differences, divided by ``window``). Where
+    contact is chaotic a garment that slips less has replays bunched near the recording's
+    mean path and so a low squared error while missing the recording's spread; the likelihood
+    charges that spread.
+
+    Example: a recording 0.5 N off two garments' mean path, one spread by 1 N, one by 0.01 N;
+    the second has the lower squared error of the two and the far worse likelihood.
+
+        >>> rec = torch.full((1, 4, 13), 0.5)
+        >>> noise = torch.randn(2, 64, 1, 4, 13, generator=torch.Generator().manual_seed(0))
+        >>> replays = noise * torch.tensor([1.0, 0.01]).view(2, 1, 1, 1, 1)
+        >>> nll = synthetic_nll(replays, rec, 1, {"force": 1.0})
+        >>> bool(nll[0] < 1.0 < 100.0 < nll[1])
+        True
+    """
+    if simulated.dim() != 5:
+        raise ValueError(f"simulated must be (G, K, N, T, 13), got {tuple(simulated.shape)}")
+    if simulated.shape[1] < 2:
+        raise ValueError("the synthetic likelihood needs at least 2 replays per garment")
+    steps = recorded.shape[-2]
+    if not 1 <= window <= steps:
+        raise ValueError(f"window must lie in [1, {steps}] steps (a trial's length), got {window}")
+    usable = steps // window * window
+    r_parts, s_parts, floors = [], [], []
+    for name, w in weights.items():
+        if w <= 0:
+            continue
+        sl = CHANNELS[name]
+
+        def means(x: torch.Tensor, sl: slice = sl) -> torch.Tensor:
+            m = x[..., :usable, sl].unflatten(-2, (usable // window, window)).mean(-2)
+            return m.flatten(-3)
+
+        r_parts.append(math.sqrt(w) * means(recorded))
+        s_parts.append(math.sqrt(w) * means(simulated))
+        noise = recorded[..., sl].diff(dim=-2).var() / 2
+        floors.append(torch.full_like(r_parts[-1], float(w * noise / window)))
+    r, s, floor = torch.cat(r_parts, -1), torch.cat(s_parts, -1), torch.cat(floors, -1)
+    var = s.var(1) + floor.clamp_min(1e-12)
+    return 0.5 * ((r - s.mean(1)) ** 2 / var + var.log()).mean(-1)
+
+
 def weighted_loss(errors: Mapping[str, torch.Tensor], weights: Mapping[str, float]) -> torch.Tensor:
     """(G,) loss: the weighted sum of the channels' mean squared errors."""
     return sum(w * errors[name].pow(2) for name, w in weights.items())
@@ -187,6 +242,7 @@ def weighted_loss(errors: Mapping[str, torch.Tensor], weights: Mapping[str, floa
 __all__ = [
     "CHANNELS",
     "channel_errors",
+    "synthetic_nll",
     "check_trials",
     "load_trials",
     "make_replay_env",
