@@ -11,6 +11,10 @@ seed: 1                       # pycma's (>= 1)
 device: cpu
 progress: true
 weights: {force: 1.0, torque: 100.0}   # per channel, on the MSE in N^2 and (N m)^2
+loss: mse                     # mse: weighted squared F/T error of one replay per candidate;
+                              # synthetic_likelihood: of the recording under loss_copies replays
+                              # (the candidate and copies nudged by 1e-6; docs/sysid.md)
+loss_copies: 8                # replays per candidate of the synthetic likelihood
 loss_window_s: 0.01           # the loss compares means over windows this long (0.01: every step)
 heldout_window_s: 0.5         # the held-out measure (fit.json's *_window_rmse, recovery's
                               # window_rmse_ratio): RMSE of F/T means over windows this long
