@@ -23,7 +23,13 @@ from hmpc.sysid import fit as fit_module
 from hmpc.sysid.convert import COLUMNS, convert_log, read_log, resample
 from hmpc.sysid.params import Parameter, ParameterSpace
 from hmpc.sysid.record import SensorNoise, record, scripted_actions
-from hmpc.sysid.replay import channel_errors, load_trials, make_replay_env, replay
+from hmpc.sysid.replay import (
+    channel_errors,
+    load_trials,
+    make_replay_env,
+    replay,
+    synthetic_nll,
+)
 
 ROOT = Path(__file__).parents[1]
 SPACE = {
@@ -111,6 +117,8 @@ def test_shipped_recipes_are_valid(monkeypatch):
         ({"profile": {"rise": 0}}, "profile.rise must be a number > 0"),
         ({"profile": {"step": 0.1}}, "unknown sysid.profile key"),
         ({"chaos_ensemble": -1}, "chaos_ensemble must be an int >= 0"),
+        ({"loss": "likelihood"}, "loss must be one of"),
+        ({"loss_copies": 1}, "loss_copies must be an int >= 2"),
     ],
 )
 def test_bad_sysid_recipe_names_the_problem(tmp_path, changes, message):
@@ -349,6 +357,54 @@ def test_replay_reproduces_a_noise_free_recording_and_tells_garments_apart(tmp_p
     torch.testing.assert_close(simulated[0, 0], recorded, atol=1e-5, rtol=0)
     difference = (simulated[1, 0, :, keys.FORCE] - recorded[:, keys.FORCE]).abs().max()
     assert difference > 1e-3  # the other garment's F/T differs
+
+
+def test_the_synthetic_likelihood_is_the_gaussian_of_the_replays_mean_and_spread():
+    # Two replays per garment, force x = 1 and 3 (garment 0) or 2 and 2.1 (garment 1), on a
+    # recording at 2.5 N: mean 2 and 2.05, unbiased variance 2 and 0.005 (+ the recording's
+    # floor, 0 for a constant one), per summary 0.5 ((r - mu)^2 / var + ln var).
+    recorded = torch.zeros(1, 6, keys.MEAS_DIM)
+    recorded[..., keys.FORCE] = 2.5
+    simulated = recorded.expand(2, 2, 1, 6, keys.MEAS_DIM).clone()
+    for g, (a, b) in enumerate(((1.0, 3.0), (2.0, 2.1))):
+        simulated[g, 0, ..., keys.FORCE], simulated[g, 1, ..., keys.FORCE] = a, b
+    nll = synthetic_nll(simulated, recorded, 3, {"force": 1.0, "torque": 0.0})
+    for g, (mu, var) in enumerate(((2.0, 2.0), (2.05, 0.005))):
+        assert nll[g] == pytest.approx(0.5 * ((2.5 - mu) ** 2 / var + math.log(var)), rel=1e-4)
+    assert nll[0] < nll[1]  # the bunched replays miss the recording by 9 of their spreads
+    # The floor: a recording of white noise (std 0.1) over 4-step windows adds 0.1^2 / 4.
+    noise = torch.randn(1, 4000, keys.MEAS_DIM, generator=torch.Generator().manual_seed(0))
+    noisy = 2.5 + 0.1 * noise
+    same = noisy.expand(1, 2, 1, -1, -1)  # two identical replays: no spread of their own
+    one = synthetic_nll(same, noisy, 4, {"force": 1.0})
+    assert one[0] == pytest.approx(0.5 * math.log(0.01 / 4), abs=0.05)
+    with pytest.raises(ValueError, match="at least 2 replays"):
+        synthetic_nll(simulated[:, :1], recorded, 3, {"force": 1.0})
+    with pytest.raises(ValueError, match=r"\(G, K, N, T, 13\)"):
+        synthetic_nll(simulated[0], recorded, 3, {"force": 1.0})
+
+
+def test_a_replayer_with_copies_scores_the_likelihood_of_nudged_replays(tmp_path):
+    hidden = {"areal_density": 0.24, "damping": 4.0}
+    trials = load_trials(_record_small(tmp_path, hidden))
+    config = DressingConfig(scenario="catch")
+    garments = [GarmentConfig(**hidden), GarmentConfig()]
+    plain = fit_module.Replayer(config).score(garments, trials, {"force": 1.0})
+    names = ["areal_density", "damping"]
+    likely = fit_module.Replayer(config, copies=3, nudge=names, loss_window=5)
+    scored = likely.score(garments, trials, {"force": 1.0})
+    assert scored["loss"].shape == (2,) and not scored["diverged"].any()
+    # The replays reported are the garments' own, bit for bit those of one replay each.
+    assert torch.equal(scored["simulated"], plain["simulated"])
+    assert scored["loss"][0] < scored["loss"][1]  # the hidden garment is the likelier
+    assert likely.score(garments, trials, {"force": 1.0}, copies=0)["loss"].tolist() == [
+        pytest.approx(v)
+        for v in channel_errors(plain["simulated"], trials[keys.MEASUREMENT], 5)["force"]
+        .pow(2)
+        .tolist()
+    ]
+    with pytest.raises(ValueError, match="copies"):
+        fit_module.Replayer(config, copies=1, nudge=names)
 
 
 def test_path_replay_follows_a_recording_with_velocity_noise_where_the_commands_drift(tmp_path):
