@@ -509,6 +509,17 @@ def test_cma_es_finds_the_minimum_and_writes_its_outputs(tmp_path, quadratic):
         assert (out / name).stat().st_size > 0
 
 
+def test_a_fit_on_the_noisy_likelihood_reports_cma_es_mean_not_its_luckiest_draw(
+    tmp_path, quadratic
+):
+    recipe = _small_recipe(tmp_path, quadratic, "run", 8) | {"loss": "synthetic_likelihood"}
+    report = fit_module.run_sysid(recipe)
+    log = [json.loads(line) for line in (tmp_path / "run" / "log.jsonl").read_text().splitlines()]
+    for name, value in log[-1]["mean_parameters"].items():
+        assert report["parameters"]["fitted"][name] == pytest.approx(value, rel=1e-9)
+    assert report["parameters"]["fitted"] != log[-1]["best_parameters"]
+
+
 def test_an_interrupted_fit_resumes_where_it_stopped(tmp_path, quadratic):
     fit_module.run_sysid(_small_recipe(tmp_path, quadratic, "straight", 6))
     fit_module.run_sysid(_small_recipe(tmp_path, quadratic, "resumed", 3))

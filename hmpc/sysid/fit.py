@@ -366,7 +366,10 @@ def run_sysid(cfg: Mapping[str, Any]) -> dict[str, Any]:
     finally:
         bar.close()
         log.close()
-    return finish(out, cfg, space, es.result.xbest, replayer, sets)
+    # A synthetic likelihood is noisy (its K replays are a sample): its best draw is partly luck,
+    # and CMA-ES's mean is the estimate pycma recommends for a noisy loss (xfavorite).
+    fitted = es.result.xfavorite if replayer.copies else es.result.xbest
+    return finish(out, cfg, space, np.clip(fitted, 0.0, 1.0), replayer, sets)
 
 
 def finish(
