@@ -428,19 +428,9 @@ def test_path_replay_follows_a_recording_with_velocity_noise_where_the_commands_
 
 
 # --- the CMA-ES loop, with a cheap stand-in for the simulator ----------------------------------
-class QuadraticReplayer:
-    """Scores garments by their squared distance to a target friction and stiffness."""
-
-    def __init__(
-        self,
-        config: DressingConfig,
-        device: str = "cpu",
-        mode: str = "path",
-        loss_window: int = 1,
-        copies: int = 0,
-        nudge=(),
-    ) -> None:
-        self.config, self.copies = config, copies
+class QuadraticReplayer(fit_module.Replayer):
+    """Scores garments by their squared distance to a target friction and stiffness (the
+    replayer's settings kept, its simulator never built)."""
 
     def score(self, garments, trials, weights, copies=None):
         f = torch.tensor([g.friction for g in garments], dtype=torch.float64)
