@@ -83,6 +83,7 @@ def test_bad_parameters_name_the_problem(spec, message):
 def _recipe(tmp_path: Path, **changes) -> dict:
     recipe = load_recipe(ROOT / "recipes" / "sysid.yaml")
     recipe.update(out_dir=str(tmp_path / "out"), progress=False, wandb={"mode": "disabled"})
+    recipe.update(loss="mse", loss_window_s=0.01)  # what these tests were written for
     recipe.update(changes)
     return recipe
 

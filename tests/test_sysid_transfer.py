@@ -75,6 +75,8 @@ def test_the_pipeline_runs_end_to_end_and_resumes(tmp_path, monkeypatch):
         "generations": 1,
         "population": 4,
         "profile.points": 0,
+        "loss_copies": 2,
+        "chaos_ensemble": 2,
         "wandb.mode": "disabled",
     }
     tiny = {"steps": 60, "workers": 1, "guard": None}
