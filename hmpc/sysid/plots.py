@@ -102,6 +102,10 @@ def plot_profiles(
     curves = profile["parameters"]
     loss0 = profile["loss_at_optimum"]
     threshold = profile.get("threshold", (1 + profile["rise"]) * loss0)
+    band = profile.get("chaos_band")
+    label = (
+        "chaos band" if band is not None and threshold == band else f"+{profile['rise']:.0%} |loss|"
+    )
     fig, axes = plt.subplots(1, len(curves), figsize=(3.6 * len(curves), 3.3), squeeze=False)
     for ax, (name, curve) in zip(axes[0], curves.items(), strict=True):
         v0 = curve["optimum"]
@@ -109,9 +113,6 @@ def plot_profiles(
         ax.plot(curve["values"], curve["loss"], "o-", ms=3, label="profile")
         ax.plot(curve["moved_values"], curve["moved_loss"], "s", color="C0", ms=5)
         ax.plot([v0], [loss0], "*", color="C3", ms=10, label="optimum")
-        label = f"+{profile['rise']:.0%} loss"
-        if threshold > (1 + profile["rise"]) * loss0:
-            label = "chaos band"
         ax.axhline(threshold, color="0.4", ls=":", lw=1, label=label)
         if truth is not None:
             ax.axvline(truth[name], color="k", ls="--", lw=1, label="truth")
@@ -120,7 +121,11 @@ def plot_profiles(
             ax.xaxis.set_major_locator(ticker.LogLocator(subs=(1.0, 2.0, 5.0)))
             ax.xaxis.set_major_formatter(ticker.FormatStrFormatter("%g"))
             ax.xaxis.set_minor_formatter(ticker.NullFormatter())
-        ax.set_yscale("log")
+        losses = [*curve["loss"], *curve["moved_loss"], loss0]
+        if min(losses) > 0:
+            ax.set_yscale("log")
+        else:  # a synthetic likelihood's negative log may lie below 0
+            ax.set_yscale("symlog", linthresh=max(abs(loss0), 1e-3))
         ax.set_xlabel(name)
         title = "pinned down" if curve["identifiable"] else "not pinned down"
         if curve["rise"] is not None:
