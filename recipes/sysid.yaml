@@ -4,7 +4,7 @@
 out_dir: outputs/sysid
 trials: data/sysid/fit        # recorded trials (docs/sysid.md): hmpc sysid-record / sysid-convert
 heldout: data/sysid/heldout   # scored before and after the fit, never fitted (null: none)
-generations: 16               # the recovery run of docs/sysid.md, "The chaos floor" (~25 min)
+generations: 16               # the recovery run of docs/sysid.md, "A synthetic-likelihood fit"
 population: 8                 # candidates per generation; one batch of population x
                               # loss_copies x trials envs
 sigma0: 0.2                   # initial CMA-ES step in the unit cube of the parameters
