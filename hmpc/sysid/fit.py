@@ -9,6 +9,9 @@ Loss of a candidate: ``sum_c w_c * MSE_c`` over the recipe's channels (``force``
 ``torque`` [N m]), the squared error averaged over trials, steps and axes; with
 ``loss_window_s`` longer than a step, over the means of consecutive windows of that length
 instead of the steps (`hmpc.sysid.replay.channel_errors`); the reported RMSEs are per step.
+With ``loss: synthetic_likelihood``, the negative log synthetic likelihood of the recording
+under ``loss_copies`` replays of the candidate (`hmpc.sysid.replay.synthetic_nll`; module doc,
+"Chaotic contact"), and the fit is then CMA-ES's mean rather than its best (noisy) draw.
 A candidate whose cloth diverges in any trial is given twice the generation's worst finite
 loss (counted in the log). The search starts at the replay garment (``env.garment``, the defaults).
 
@@ -127,7 +130,7 @@ def check_sysid_config(cfg: Mapping[str, Any]) -> dict[str, Any]:
     if missing:
         raise UserError(f"sysid recipe is missing {sorted(missing)}")
     cfg[CHAOS] = cfg.get(CHAOS, 16)
-    cfg["loss"], cfg["loss_copies"] = cfg.get("loss", "mse"), cfg.get("loss_copies", 8)
+    cfg["loss"], cfg["loss_copies"] = cfg.get("loss", "mse"), cfg.get("loss_copies", 6)
     if cfg["loss"] not in LOSSES:
         raise UserError(f"sysid.loss must be one of {list(LOSSES)}, got {cfg['loss']!r}")
     for key, minimum in (
