@@ -420,30 +420,29 @@ def finish(
     }
     replays = {}
     for set_name, set_trials in sets.items():
-        every = list(garments.values()) + [g for e in ensembles.values() for g in e]
-        scored = replayer.score(every, set_trials, weights, copies=0)
-        loss = scored["loss"]  # the squared error of one replay, every garment and copy
-        if replayer.copies:  # the run's own loss, the synthetic likelihood, for the garments
-            loss = replayer.score(list(garments.values()), set_trials, weights)["loss"]
-        windowed = channel_errors(scored["simulated"], set_trials[keys.MEASUREMENT], measure)
-        errors = {f"{c}_rmse": scored[f"{c}_rmse"] for c in CHANNELS}
-        errors |= {f"{c}_window_rmse": windowed[c] for c in CHANNELS}
-        replays[set_name] = scored["simulated"][: len(garments)]
+        own = replayer.score(list(garments.values()), set_trials, weights)  # the run's loss
+        errors = _errors(own, set_trials, measure)
+        replays[set_name] = own["simulated"]
         report[set_name] = {
             name: {
-                "loss": float(loss[i]),
                 **{key: float(e[i]) for key, e in errors.items()},
-                "diverged": bool(scored["diverged"][i]),
+                "diverged": bool(own["diverged"][i]),
             }
             for i, name in enumerate(garments)
         }
+        if not ensembles:
+            continue
+        # One replay per copy: its squared-error loss, whatever the run's loss.
+        nudged = replayer.score(
+            [g for e in ensembles.values() for g in e], set_trials, weights, copies=0
+        )
+        errors = _errors(nudged, set_trials, measure)
         for j, name in enumerate(ensembles):
-            rows = slice(len(garments) + j * copies, len(garments) + (j + 1) * copies)
+            rows = slice(j * copies, (j + 1) * copies)
             report[set_name][name][CHAOS] = {
                 "copies": copies,
-                "loss": _mean_std(scored["loss"][rows]),
                 **{key: _mean_std(e[rows]) for key, e in errors.items()},
-                "diverged": int(scored["diverged"][rows].sum()),
+                "diverged": int(nudged["diverged"][rows].sum()),
             }
     settings = cfg["profile"]
     if settings["points"]:
@@ -453,12 +452,11 @@ def finish(
         # (The synthetic likelihood charges that spread itself: no band.)
         chaos = report["fit"]["fitted"].get(CHAOS) if not replayer.copies else None
         band = chaos["loss"]["mean"] + 2 * chaos["loss"]["std"] if chaos else None
-        threshold = loss0 + settings["rise"] * abs(loss0)
         report["profile"] = {
             **settings,
             "loss_at_optimum": loss0,
             "chaos_band": band,
-            "threshold": max(threshold, band) if band is not None else threshold,
+            "threshold": profile_threshold(loss0, settings["rise"], band),
             "parameters": profiles(space, best, loss0, settings, replayer, trials, weights, band),
         }
         plots.plot_profiles(
@@ -596,6 +594,21 @@ def profiles(
     return out
 
 
+def profile_threshold(optimum_loss: float, rise: float, band: float | None = None) -> float:
+    """The loss a profile value must exceed to differ from the optimum: ``optimum_loss`` raised
+    by ``rise`` of its magnitude (a synthetic likelihood may be negative), or the chaos ``band``
+    where that is higher.
+
+    Example:
+        >>> [profile_threshold(0.02, 0.25), profile_threshold(-2.0, 0.25)]
+        [0.025, -1.5]
+        >>> profile_threshold(0.02, 0.25, band=0.03)
+        0.03
+    """
+    threshold = optimum_loss + rise * abs(optimum_loss)
+    return max(threshold, band) if band is not None else threshold
+
+
 def pinned(
     optimum: float,
     optimum_loss: float,
@@ -607,8 +620,8 @@ def pinned(
 ) -> dict[str, Any]:
     """What a profile says of its parameter: ``grid`` and ``moved`` are (value, loss) pairs
     across the bounds and at ``optimum`` times 1 -+ ``move`` (a side clipped onto the optimum
-    by a bound is left out). The threshold is ``(1 + rise) * optimum_loss``, or the chaos
-    ``band`` where that is higher (the losses of the optimum nudged by 1e-6: mean + 2 std).
+    by a bound is left out). The threshold is `profile_threshold`'s (``band``: the losses of
+    the optimum nudged by 1e-6, mean + 2 std).
 
     - ``rise``: the smaller relative loss rise of the two moves (None at a zero loss);
     - ``curvature``: d^2 loss / dx^2 at x = value / optimum = 1, the central difference of the
@@ -628,8 +641,7 @@ def pinned(
         False
     """
     # Relative to |loss| (a synthetic likelihood may be negative), or the band where higher.
-    threshold = optimum_loss + rise * abs(optimum_loss)
-    threshold = max(threshold, band) if band is not None else threshold
+    threshold = profile_threshold(optimum_loss, rise, band)
     sides = [(v, loss) for v, loss in moved if v != optimum]
     far = [loss for v, loss in grid if abs(v - optimum) > move * abs(optimum)]
     near = [v for v, loss in (*grid, *sides) if loss <= threshold] + [optimum]
@@ -674,6 +686,17 @@ def nudged_copies(
         )
         for row in signs
     ]
+
+
+def _errors(scored: Mapping[str, Any], trials: TensorDict, window: int) -> dict[str, torch.Tensor]:
+    """Per garment of `Replayer.score`'s result: its loss, and per channel the per-step RMSE
+    and the RMSE of means over windows of ``window`` steps."""
+    windowed = channel_errors(scored["simulated"], trials[keys.MEASUREMENT], window)
+    return {
+        "loss": scored["loss"],
+        **{f"{c}_rmse": scored[f"{c}_rmse"] for c in CHANNELS},
+        **{f"{c}_window_rmse": windowed[c] for c in CHANNELS},
+    }
 
 
 def _mean_std(values: torch.Tensor) -> dict[str, float]:

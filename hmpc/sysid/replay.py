@@ -157,6 +157,16 @@ def run_open_loop(
     return meas.cpu(), fmap.cpu(), error.cpu()
 
 
+def window_means(x: torch.Tensor, window: int) -> torch.Tensor:
+    """``x`` (..., T, D) as means over consecutive windows of ``window`` steps (..., T // window,
+    D), a trailing part shorter than a window left out; ValueError outside [1, T]."""
+    steps = x.shape[-2]
+    if not 1 <= window <= steps:
+        raise ValueError(f"window must lie in [1, {steps}] steps (a trial's length), got {window}")
+    usable = steps // window * window
+    return x[..., :usable, :].unflatten(-2, (usable // window, window)).mean(-2)
+
+
 def channel_errors(
     simulated: torch.Tensor, recorded: torch.Tensor, window: int = 1
 ) -> dict[str, torch.Tensor]:
@@ -168,14 +178,9 @@ def channel_errors(
     force over a stretch of a trial, which the garment's parameters move smoothly, rather than
     the timing of each fold and slip, which they move chaotically (docs/sysid.md).
     """
-    steps = recorded.shape[-2]
-    if not 1 <= window <= steps:
-        raise ValueError(f"window must lie in [1, {steps}] steps (a trial's length), got {window}")
-    usable = steps // window * window
     out = {}
     for name, sl in CHANNELS.items():
-        diff = simulated[..., :usable, sl] - recorded[None, ..., :usable, sl]
-        diff = diff.unflatten(-2, (usable // window, window)).mean(-2)
+        diff = window_means(simulated[..., sl] - recorded[None, ..., sl], window)
         out[name] = diff.pow(2).flatten(1).mean(1).sqrt()
     return out
 
@@ -211,22 +216,13 @@ def synthetic_nll(
         raise ValueError(f"simulated must be (G, K, N, T, 13), got {tuple(simulated.shape)}")
     if simulated.shape[1] < 2:
         raise ValueError("the synthetic likelihood needs at least 2 replays per garment")
-    steps = recorded.shape[-2]
-    if not 1 <= window <= steps:
-        raise ValueError(f"window must lie in [1, {steps}] steps (a trial's length), got {window}")
-    usable = steps // window * window
     r_parts, s_parts, floors = [], [], []
     for name, w in weights.items():
         if w <= 0:
             continue
         sl = CHANNELS[name]
-
-        def means(x: torch.Tensor, sl: slice = sl) -> torch.Tensor:
-            m = x[..., :usable, sl].unflatten(-2, (usable // window, window)).mean(-2)
-            return m.flatten(-3)
-
-        r_parts.append(math.sqrt(w) * means(recorded))
-        s_parts.append(math.sqrt(w) * means(simulated))
+        r_parts.append(math.sqrt(w) * window_means(recorded[..., sl], window).flatten(-3))
+        s_parts.append(math.sqrt(w) * window_means(simulated[..., sl], window).flatten(-3))
         noise = recorded[..., sl].diff(dim=-2).var() / 2
         floors.append(torch.full_like(r_parts[-1], float(w * noise / window)))
     r, s, floor = torch.cat(r_parts, -1), torch.cat(s_parts, -1), torch.cat(floors, -1)
@@ -243,6 +239,7 @@ __all__ = [
     "CHANNELS",
     "channel_errors",
     "synthetic_nll",
+    "window_means",
     "check_trials",
     "load_trials",
     "make_replay_env",
