@@ -86,3 +86,45 @@ def test_each_grid_point_is_an_offline_run_with_config_and_summary(tmp_path):
         assert (run_dir / "files" / "media" / "table").is_dir()
         seen.add((h, scenario))
     assert seen == {(1, "catch"), (20, "catch")}
+
+
+def test_a_design_sweep_runs_check_scenarios_per_point_and_tables_them(tmp_path):
+    """A sweep whose base recipe is check-scenarios': each point's `env.` keys override the
+    simulator, its report and offline run carry the shares, and summary.md tables them."""
+    overrides = {
+        "parameters.out.value": str(tmp_path / "design.json"),
+        "parameters.oracle.value": False,
+        "parameters.jitter_repeats.value": 0,
+    }
+    sweep = load_sweep("recipes/sweep_catch_design.yaml", overrides)
+    # Parameter names with dots are set on the mapping (a dotted --set would split them).
+    sweep["parameters"]["env.garment.grasp_pad_stiffness"] = {"values": [0, 1000]}
+    sweep["parameters"]["count"] = {"value": 1}
+    sweep_file = tmp_path / "sweep.yaml"
+    sweep_file.write_text(yaml.safe_dump(sweep))
+    reports = run_sweep(sweep_file)
+    assert [r["env"]["garment"]["grasp_pad_stiffness"] for r in reports] == [0, 1000]
+    assert all(r["env"]["start_offset"] == [0, 0, -0.03] for r in reports)
+    assert all(len(r["catch"]["rows"]) == 1 for r in reports)
+    names = [
+        "env.garment.grasp_half_width=5-env.garment.grasp_pad_stiffness=" + k for k in ("0", "1000")
+    ]
+    assert sorted(p.stem for p in (tmp_path / "design").glob("*.json")) == names
+    runs = sorted((tmp_path / "design" / "wandb").glob("offline-run-*"))
+    assert len(runs) == 2
+    for run_dir in runs:
+        run = read_run(run_dir)
+        assert run["group"] == "catch-design"
+        assert 0.0 <= run["summary"]["catch/hooked_on_the_fist"] <= 1.0
+    table = (tmp_path / "design" / "summary.md").read_text().splitlines()
+    assert len(table) == 4 and "catch/hooked_on_the_fist" in table[0]
+    assert table[2].startswith(f"| {names[0]} |")
+
+
+def test_a_design_sweep_names_a_key_that_is_neither_recipe_nor_env(tmp_path):
+    sweep = load_sweep("recipes/sweep_catch_design.yaml")
+    sweep["parameters"]["garment.friction"] = {"value": 0.5}  # env. forgotten
+    path = tmp_path / "bad.yaml"
+    path.write_text(yaml.safe_dump(sweep))
+    with pytest.raises(UserError, match="garment.friction"):
+        run_sweep(path)

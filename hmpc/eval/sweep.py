@@ -10,6 +10,13 @@ The file is a wandb sweep configuration (``method: grid``, ``parameters``: each 
 - any other name: a dotted key of the base recipe (``trials``, ``rows.oracle``, ``out_dir``...);
   an unknown one is an error that names it.
 
+A sweep over the catch's design (issue 26) has a ``recipes/check_scenarios.yaml`` recipe as
+its base instead: each point is ``hmpc check-scenarios``, its parameters the recipe's keys
+(``list``, ``count``, ``oracle``, ``horizons``...) and ``env.KEY`` simulator overrides (the
+keys of ``--set``: ``env.garment.grasp_half_width``, ``env.start_offset``...); each run's summary
+holds the straight pulls' and the oracle's shares per scenario, and ``summary.md`` beside the
+reports the table of every point (``recipes/sweep_catch_design.yaml``).
+
 ``hmpc sweep FILE`` expands the grid itself and runs each point as one wandb run (offline unless
 ``WANDB_MODE`` says otherwise; run folders under the base recipe's ``out_dir``/wandb), grouped
 under the sweep's ``name``: its config, a table of the trials, the summary (success and peak
@@ -28,7 +35,7 @@ import os
 from pathlib import Path
 from typing import Any
 
-from hmpc.config import UserError, apply_overrides, load_recipe
+from hmpc.config import UserError, apply_overrides, load_recipe, nest_overrides
 
 # wandb's top-level sweep keys (https://docs.wandb.ai/models/sweeps/sweep-config-keys).
 WANDB_SWEEP_KEYS = {
@@ -108,6 +115,75 @@ def table1_recipe(point: dict[str, Any], name: str) -> tuple[dict[str, Any], Pat
     return recipe, root
 
 
+def is_check_scenarios(recipe: dict[str, Any]) -> bool:
+    """Whether a base recipe is ``hmpc check-scenarios``' (else it is Table I's)."""
+    from hmpc.eval.scenario_check import CHECK_SCENARIOS_KEYS
+
+    return set(recipe) <= CHECK_SCENARIOS_KEYS
+
+
+def check_scenarios_point(
+    point: dict[str, Any], name: str
+) -> tuple[dict[str, Any], dict[str, Any], Path]:
+    """The check-scenarios recipe of one grid point (its ``out``: ``NAME.json`` in the folder
+    named after the base's ``out``), its simulator overrides (the ``env.`` parameters) and
+    that folder, where the wandb runs and ``summary.md`` go."""
+    from hmpc.eval.scenario_check import CHECK_SCENARIOS_KEYS
+
+    recipe = load_recipe(point["recipe"])
+    plain = {k: v for k, v in point.items() if k != "recipe" and not k.startswith("env.")}
+    unknown = set(plain) - CHECK_SCENARIOS_KEYS
+    if unknown:
+        raise UserError(
+            f"sweep point {name}: {sorted(unknown)} are neither check-scenarios keys "
+            f"({sorted(CHECK_SCENARIOS_KEYS)}) nor env.KEY simulator overrides"
+        )
+    recipe = apply_overrides(recipe, plain, f"sweep point {name}")
+    env = nest_overrides({k[len("env.") :]: v for k, v in point.items() if k.startswith("env.")})
+    root = Path(recipe["out"]).with_suffix("")
+    recipe["out"] = str(root / f"{name}.json")
+    return recipe, env, root
+
+
+def check_scenarios_summary(report: dict[str, Any]) -> dict[str, float]:
+    """The shares a design is judged by (issue 26), flat: per scenario, the straight pulls'
+    (and jittered pulls') as-in-the-paper and hooked shares and each oracle horizon's success,
+    10 N stops and arm-in-sleeve share."""
+    out: dict[str, float] = {}
+    for scenario in ("catch", "full_arm"):
+        if scenario not in report:
+            continue
+        row = report[scenario]
+        for part in ("", "jittered"):
+            shares = row.get(part, {}) if part else row
+            for field in ("as_in_the_paper", "hooked_on_the_fist"):
+                if field in shares:
+                    out[f"{scenario}/{part + '/' if part else ''}{field}"] = shares[field]
+        for horizon, oracle in row.get("oracle", {}).items():
+            trials = oracle["per_participant"]
+            key = f"{scenario}/oracle {horizon}"
+            out[f"{key}/success"] = oracle["success"]
+            out[f"{key}/safety_stops"] = oracle["safety_stops"] / len(trials)
+            out[f"{key}/arm_in_sleeve"] = sum(t["arm_in_sleeve"] for t in trials) / len(trials)
+    return out
+
+
+def write_design_table(path: Path, names: list[str], summaries: list[dict[str, float]]) -> Path:
+    """``summary.md``: one row per grid point, one column per share of
+    :func:`check_scenarios_summary` (in %)."""
+    columns = list(dict.fromkeys(k for s in summaries for k in s))
+    lines = [
+        "| point | " + " | ".join(columns) + " |",
+        "|---|" + "---:|" * len(columns),
+    ]
+    for name, summary in zip(names, summaries, strict=True):
+        cells = [f"{100 * summary[c]:.0f}" if c in summary else "-" for c in columns]
+        lines.append(f"| {name} | " + " | ".join(cells) + " |")
+    path.mkdir(parents=True, exist_ok=True)
+    (path / "summary.md").write_text("\n".join(lines) + "\n")
+    return path / "summary.md"
+
+
 def log_run(run, report: dict[str, Any]) -> None:
     """The trials as a ``wandb.Table``, the plots as images and the summary, into ``run``."""
     import wandb
@@ -126,26 +202,46 @@ def log_run(run, report: dict[str, Any]) -> None:
     run.summary.update(summary)
 
 
-def run_point(sweep: dict[str, Any], point: dict[str, Any], mode: str) -> dict[str, Any]:
-    """One grid point: Table I, then one wandb run (``mode``: offline / online) logging it."""
-    import wandb
+def evaluate_point(point: dict[str, Any], name: str) -> tuple[dict[str, Any], dict, Path]:
+    """Runs one grid point (Table I, or check-scenarios for a design sweep); returns its
+    report, the run's config and the folder the wandb runs go to."""
+    if is_check_scenarios(load_recipe(point["recipe"])):
+        from hmpc.eval.scenario_check import check_scenarios_from_recipe
 
+        recipe, env, root = check_scenarios_point(point, name)
+        report = check_scenarios_from_recipe(copy.deepcopy(recipe), env)
+        return report, {**point, "check_scenarios": recipe}, root
     from hmpc.eval.table1 import run_table1
 
-    name = run_name(sweep, point)
     recipe, root = table1_recipe(point, name)
-    report = run_table1(copy.deepcopy(recipe))
+    return run_table1(copy.deepcopy(recipe)), {**point, "table1": recipe}, root
+
+
+def log_point(run, config: dict[str, Any], report: dict[str, Any]) -> None:
+    """A Table I report as :func:`log_run` logs it; a design's as its summary shares."""
+    if "table1" in config:
+        log_run(run, report)
+    else:
+        run.summary.update(check_scenarios_summary(report))
+
+
+def run_point(sweep: dict[str, Any], point: dict[str, Any], mode: str) -> dict[str, Any]:
+    """One grid point, then one wandb run (``mode``: offline / online) logging it."""
+    import wandb
+
+    name = run_name(sweep, point)
+    report, config, root = evaluate_point(point, name)
     root.mkdir(parents=True, exist_ok=True)
     run = wandb.init(
         project=sweep.get("project", "hmpc"),
         group=sweep["name"],
         name=name,
-        config={**point, "table1": recipe},
+        config=config,
         dir=str(root),
         mode=mode,
         reinit="finish_previous",
     )
-    log_run(run, report)
+    log_point(run, config, report)
     run.finish()
     return report
 
@@ -157,9 +253,21 @@ def run_sweep(path: str | Path, overrides: dict[str, Any] | None = None, agent: 
         return _run_agent(sweep)
     mode = os.environ.get("WANDB_MODE", "offline")
     points = grid(sweep)
+    design = is_check_scenarios(load_recipe(sweep["parameters"]["recipe"]["value"]))
     for point in points:  # fail on a bad key before the first simulation
-        table1_recipe(point, run_name(sweep, point))
+        if design:
+            check_scenarios_point(point, run_name(sweep, point))
+        else:
+            table1_recipe(point, run_name(sweep, point))
     reports = [run_point(sweep, point, mode) for point in points]
+    if design:
+        root = check_scenarios_point(points[0], run_name(sweep, points[0]))[2]
+        table = write_design_table(
+            root,
+            [run_name(sweep, p) for p in points],
+            [check_scenarios_summary(r) for r in reports],
+        )
+        print(f"sweep: {len(points)} designs, table {table}")
     # run.finish() returns before wandb-core has closed the run files (its stream shuts down a
     # few ms later); teardown waits for the service, so every run-*.wandb is complete on return.
     import wandb
@@ -189,15 +297,19 @@ def _run_agent(sweep: dict[str, Any]) -> list[dict[str, Any]]:
     def one_run() -> None:
         with wandb.init(group=sweep["name"]) as run:
             point = dict(run.config)
-            from hmpc.eval.table1 import run_table1
-
-            recipe, _ = table1_recipe(point, run.name or run.id)
-            report = run_table1(recipe)
-            log_run(run, report)
+            report, config, _ = evaluate_point(point, run.name or run.id)
+            log_point(run, config, report)
             reports.append(report)
 
     wandb.agent(sweep_id, function=one_run, count=len(grid(sweep)))
     return reports
 
 
-__all__ = ["grid", "load_sweep", "run_sweep", "table1_recipe"]
+__all__ = [
+    "check_scenarios_point",
+    "check_scenarios_summary",
+    "grid",
+    "load_sweep",
+    "run_sweep",
+    "table1_recipe",
+]
