@@ -15,7 +15,10 @@ that hook the seam on the fist (the sleeve then lies on the arm, as in most coll
 
 ``--grasp-sweeps N`` also times the solver with ``SolverConfig.grasp_sweeps = N`` (extra sweeps
 near the pinch; the default is 2, so ``--grasp-sweeps 0`` gives the solver without them) and
-reports the default's cost against it as the ratio of medians, same run.
+reports the default's cost against it as the ratio of medians, same run. ``--set KEY=VALUE``
+(``hmpc.envs.DressingConfig`` keys, as ``hmpc check-scenarios --set``: ``garment.*``,
+``participant.*``, ``start_offset``...) times a design instead of the shipped physics, and the
+shipped physics beside it as the baseline (``design_vs_shipped``: the ratio of medians).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import time
 import torch
 
 from hmpc import keys
+from hmpc.config import nest_overrides, parse_overrides
 from hmpc.envs import DressingConfig, DressingEnv
 
 CONTACT_STEPS = 250  # 2.5 s of the catch pull at 0.1 m/s: the seam is on the fist
@@ -44,11 +48,13 @@ def time_env(
     device: str,
     contact: bool = False,
     grasp_sweeps: int | None = None,
+    env: dict | None = None,
 ) -> list[float]:
     """Seconds per env step, one value per repetition (after one warm-up repetition);
-    ``grasp_sweeps`` None: the default solver's."""
+    ``grasp_sweeps`` None: the default solver's; ``env``: simulator overrides (nested)."""
     torch.set_num_threads(1)
-    base = DressingConfig(scenario="catch" if contact else "full_arm", force_limit=1e3)
+    scenario = "catch" if contact else "full_arm"
+    base = DressingConfig.from_dict({**(env or {}), "scenario": scenario, "force_limit": 1e3})
     solver = dataclasses.replace(base.solver, backend=backend)
     if grasp_sweeps is not None:
         solver = dataclasses.replace(solver, grasp_sweeps=grasp_sweeps)
@@ -103,7 +109,15 @@ def main() -> None:
     p.add_argument(
         "--grasp-sweeps", type=int, default=None, help="also time SolverConfig.grasp_sweeps=N"
     )
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a simulator override (DressingConfig keys); the shipped physics is the baseline",
+    )
     args = p.parse_args()
+    env = nest_overrides(parse_overrides(args.set)) or None
     devices = ["cpu"] + (["cuda"] if torch.cuda.is_available() else [])
     cores = os.cpu_count() or 1
     results = []
@@ -111,8 +125,14 @@ def main() -> None:
         for b in args.batch:
             row = {"device": device, "batch": b, "contact": args.contact}
             fast = "native" if device == "cpu" else "torch"
-            main = time_env(b, fast, args.steps, args.reps, device, args.contact)
+            main = time_env(b, fast, args.steps, args.reps, device, args.contact, env=env)
             row[fast] = summary(main, b)
+            if env:
+                row["design"] = env
+                shipped = time_env(b, fast, args.steps, args.reps, device, args.contact)
+                row["shipped"] = summary(shipped, b)
+                # time per step of the design over that of the shipped physics
+                row["design_vs_shipped"] = statistics.median(main) / statistics.median(shipped)
             if device == "cpu" and b <= args.torch_max_batch:
                 ref = time_env(b, "torch", args.steps, args.reps, device, args.contact)
                 row["torch"] = summary(ref, b)
@@ -127,7 +147,7 @@ def main() -> None:
                 row[f"default_vs_grasp_sweeps_{args.grasp_sweeps}"] = cost
             if device == "cpu" and cores > 1:
                 with mp.get_context("spawn").Pool(cores) as pool:
-                    job = (b, fast, args.steps, args.reps, device, args.contact)
+                    job = (b, fast, args.steps, args.reps, device, args.contact, None, env)
                     per = pool.map(_worker, [job] * cores)
                 # Every process ran the same repetitions concurrently: combine rep by rep.
                 combined = [max(s) for s in zip(*per, strict=True)]

@@ -71,7 +71,12 @@ RIDGE_GARMENT = {
 RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift": -0.01}
 
 
-def _late_duck(trigger: float, drop: float = 0.04) -> torch.Tensor:
+# The eighth round's (docs/catch_design.md): the shipped fabric and opening, held by eleven
+# pinned seam vertices (150 deg of the armhole) with 100 N/m pads, the same ridge and start.
+WIDE_HOLD_GARMENT = {"grasp_half_width": 5, "grasp_pad_stiffness": 100.0}
+
+
+def _late_duck(trigger: float, drop: float = 0.04, garment: dict = RIDGE_GARMENT) -> torch.Tensor:
     """+X at 0.1 m/s until |F| reaches ``trigger`` N, forward_down (45 deg) for ``drop`` m, then
     +X; returns how far past the fist's X each trial's 10 N stop fired [m]."""
     import dataclasses
@@ -81,7 +86,7 @@ def _late_duck(trigger: float, drop: float = 0.04) -> torch.Tensor:
         {
             "scenario": "catch",
             "velocity_noise": 0.0,
-            "garment": RIDGE_GARMENT,
+            "garment": garment,
             "participant": RIDGE,
             "start_offset": [0.0, 0.0, -0.03],
         }
@@ -122,3 +127,63 @@ def test_a_duck_frees_the_ridge_hook_only_while_its_load_is_small():
     for early in (1.0, 2.0):
         assert (_late_duck(early) > 0.2).all()
     assert (_late_duck(4.0) < 0.12).all()
+
+
+def test_the_wide_hold_hooks_steeply_on_the_ridge_also_with_the_fist_jittered():
+    """The eighth round's design: every straight pull (3 arms, and 3 more with Table I's +-1 cm
+    fist jitter) hooks the fist, the load rising from 1 to 10 N within 3.5 cm of travel (2.3-3.1
+    cm measured over 30 pulls; 0.2 s of foresight sees 2 cm), inside the strain bounds."""
+    import dataclasses
+
+    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
+    env = {"garment": WIDE_HOLD_GARMENT, "participant": RIDGE, "start_offset": [0.0, 0.0, -0.03]}
+    rows = straight_pulls("catch", arms, env=env) + straight_pulls(
+        "catch", arms, env=env, jitter=0.01, seed=1
+    )
+    for row in rows:
+        assert row["as_in_the_paper"] and not row["sim_error"], row
+        assert 0 < row["rise_1_to_10N_cm"] < 3.5, row
+        assert row["strain_p99_up_to_stop"] < 0.03 and row["strain_max_up_to_stop"] < 0.10
+
+
+def test_ducking_before_the_hook_passes_the_wide_holds_fist():
+    """8 cm straight down from the start, then +X: the opening passes under the fist with the
+    arm in the sleeve and the next 10 N stop is the upper arm's, 20+ cm past the fist's X (a
+    straight pull stops within 3.5 cm of it, above). A 45-degree duck of 4 cm from the first
+    1 N of a straight pull does not free this hook (the stop 6.8-7.4 cm past the fist's X;
+    docs/catch_design.md)."""
+    import dataclasses
+
+    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
+    config = DressingConfig.from_dict(
+        {
+            "scenario": "catch",
+            "velocity_noise": 0.0,
+            "garment": WIDE_HOLD_GARMENT,
+            "participant": RIDGE,
+            "start_offset": [0.0, 0.0, -0.03],
+        }
+    )
+    env = DressingEnv(config, batch_size=len(arms))
+    env.set_participants(arms)
+    td = env.reset()
+    fist_x = torch.tensor([a.fist_center[0] for a in arms])
+    down = torch.tensor([0.0, 0.0, -0.1, 0.0]).expand(len(arms), -1)
+    forward = torch.tensor([0.1, 0.0, 0.0, 0.0]).expand(len(arms), -1)
+    done = torch.zeros(len(arms), dtype=torch.bool)
+    end = {k: torch.zeros(len(arms)) for k in ("x", "inside", "stop")}
+    for t in range(1500):
+        td[keys.ACTION] = down if t < 80 else forward
+        nxt = env.step(td)["next"]
+        now = {
+            "x": nxt[keys.MEASUREMENT][:, 0] - fist_x,
+            "inside": nxt[keys.ARM_IN_SLEEVE][:, 0].float(),
+            "stop": nxt[keys.SAFETY_STOP][:, 0].float(),
+        }
+        end = {k: torch.where(done, end[k], now[k]) for k in end}
+        done |= nxt["done"][:, 0]
+        if done.all():
+            break
+        td = nxt
+    assert done.all() and (end["stop"] == 1).all()
+    assert (end["x"] > 0.2).all() and (end["inside"] == 1).all()
