@@ -36,11 +36,19 @@ def hanging(garments: list[GarmentConfig], cfg: SolverConfig) -> tuple[ClothSolv
     return solver, torch.stack(shapes, 1).contiguous()
 
 
-@pytest.fixture(scope="module")
-def rod_pull() -> dict[str, torch.Tensor]:
+# The shipped garment, and the catch design of the eighth round (docs/catch_design.md): eleven
+# pinned seam vertices with 100 N/m pads.
+GARMENTS = {
+    "shipped": GarmentConfig(),
+    "wide_hold": GarmentConfig(grasp_half_width=5, grasp_pad_stiffness=100.0),
+}
+
+
+@pytest.fixture(scope="module", params=list(GARMENTS))
+def rod_pull(request) -> dict[str, torch.Tensor]:
     """Pull onto the rod until 10 N; per step: travel, gripper force, rod force, strain."""
     cfg = SolverConfig()
-    solver, x = hanging([GarmentConfig()], cfg)
+    solver, x = hanging([GARMENTS[request.param]], cfg)
     v = torch.zeros_like(x)
     mesh = solver.mesh
     grasp, origin = x[mesh.grasp].clone(), torch.zeros(1, 3)
@@ -84,8 +92,9 @@ def test_hooked_on_a_rod_the_fabric_barely_stretches(rod_pull):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10's target, not met: 1 -> 10 N takes 9.0 cm; the opening turns and folds "
-    "about the grasp before the fabric to the rod is taut (docs/log/results-2026-12.md, Physics)",
+    reason="issue 10's target, not met: 1 -> 10 N takes 9.0 cm (6.7 cm held wide); the opening "
+    "turns and folds about the grasp before the fabric to the rod is taut "
+    "(docs/log/results-2026-12.md, Physics)",
 )
 def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
     """A near-inextensible hook: once the garment pulls the grasp with 1 N (its weight is
