@@ -76,9 +76,8 @@ RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift
 WIDE_HOLD_GARMENT = {"grasp_half_width": 5, "grasp_pad_stiffness": 100.0}
 
 
-def _late_duck(trigger: float, drop: float = 0.04, garment: dict = RIDGE_GARMENT) -> torch.Tensor:
-    """+X at 0.1 m/s until |F| reaches ``trigger`` N, forward_down (45 deg) for ``drop`` m, then
-    +X; returns how far past the fist's X each trial's 10 N stop fired [m]."""
+def _ridge_catch(garment: dict) -> tuple[DressingEnv, list]:
+    """A catch env of the ARMS with the ridge fist, the seam 3 cm low and ``garment``."""
     import dataclasses
 
     arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
@@ -93,6 +92,13 @@ def _late_duck(trigger: float, drop: float = 0.04, garment: dict = RIDGE_GARMENT
     )
     env = DressingEnv(config, batch_size=len(arms))
     env.set_participants(arms)
+    return env, arms
+
+
+def _late_duck(trigger: float, drop: float = 0.04, garment: dict = RIDGE_GARMENT) -> torch.Tensor:
+    """+X at 0.1 m/s until |F| reaches ``trigger`` N, forward_down (45 deg) for ``drop`` m, then
+    +X; returns how far past the fist's X each trial's 10 N stop fired [m]."""
+    env, arms = _ridge_catch(garment)
     td = env.reset()
     z0 = td[keys.MEASUREMENT][:, 2].clone()
     phase = torch.zeros(len(arms), dtype=torch.long)  # 0 forward, 1 ducking, 2 forward again
@@ -152,20 +158,7 @@ def test_ducking_before_the_hook_passes_the_wide_holds_fist():
     straight pull stops within 3.5 cm of it, above). A 45-degree duck of 4 cm from the first
     1 N of a straight pull does not free this hook (the stop 6.8-7.4 cm past the fist's X;
     docs/catch_design.md)."""
-    import dataclasses
-
-    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
-    config = DressingConfig.from_dict(
-        {
-            "scenario": "catch",
-            "velocity_noise": 0.0,
-            "garment": WIDE_HOLD_GARMENT,
-            "participant": RIDGE,
-            "start_offset": [0.0, 0.0, -0.03],
-        }
-    )
-    env = DressingEnv(config, batch_size=len(arms))
-    env.set_participants(arms)
+    env, arms = _ridge_catch(WIDE_HOLD_GARMENT)
     td = env.reset()
     fist_x = torch.tensor([a.fist_center[0] for a in arms])
     down = torch.tensor([0.0, 0.0, -0.1, 0.0]).expand(len(arms), -1)

@@ -395,10 +395,12 @@ def main(argv: list[str] | None = None) -> int:
         arms = load_participants(args.participants, args.list)
         if not 0 <= args.participant < len(arms):
             raise UserError(f"--participant must lie in [0, {len(arms)})")
+        # A `participant` override (e.g. the fist's ridge) applies to the listed arm, as in
+        # `hmpc check-scenarios` (the config's own was checked above).
+        arm = replace(arms[args.participant], **env.get("participant", {}))
     except UserError as err:
         print(f"compare: error: {err}", file=sys.stderr)
         return 2
-    arm = arms[args.participant]
     settings = ReferenceSettings(
         timestep=args.timestep,
         iterations=args.iterations,
