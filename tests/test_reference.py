@@ -76,9 +76,26 @@ def test_mesh_conversion(arm: Anthropometry) -> None:
     assert np.isfinite(out.gripper_force).all() and out.gripper_force[2] < 0
 
 
+# The catch design of docs/catch_design.md's eighth round: the shipped fabric held by eleven
+# pinned seam vertices with 100 N/m pads, the ridge fist, the seam 3 cm low. Measured: 1 -> 10
+# N over 2.7 cm ours, 2.5 cm MuJoCo; 10 N at 0.217 / 0.198 m of travel.
+RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift": -0.01}
+DESIGN_I = {
+    "garment": {"grasp_half_width": 5, "grasp_pad_stiffness": 100.0},
+    "participant": RIDGE,
+    "start_offset": [0.0, 0.0, -0.03],
+}
+
+
 @pytest.mark.slow
-def test_both_engines_hold_the_weight_and_hook_on_the_straight_catch(arm: Anthropometry) -> None:
-    config = compare.scenario_config("catch", {}, velocity_noise=0.0)
+@pytest.mark.parametrize("design", [{}, DESIGN_I], ids=["shipped", "design_I"])
+def test_both_engines_hold_the_weight_and_hook_on_the_straight_catch(
+    arm: Anthropometry, design: dict
+) -> None:
+    import dataclasses
+
+    config = compare.scenario_config("catch", design, velocity_noise=0.0)
+    arm = dataclasses.replace(arm, **design.get("participant", {}))
     path = compare.scripted_path(config, arm, "straight")
     ours = compare.replay_ours(config, arm, path)
     ref = compare.replay_mujoco(config, arm, path, len(ours.force), ReferenceSettings())
@@ -94,6 +111,8 @@ def test_both_engines_hold_the_weight_and_hook_on_the_straight_catch(arm: Anthro
         ten = summary["first_above_10N"]
         assert ten["x_from_fist_m"] < elbow_x - float(arm.fist_center[0]) - 0.05, summary
         tens.append(ten["travel_m"])
+        if design:  # the design's steep hook, in both engines
+            assert summary["rise_1_to_10N_m"] < 0.035, (trace.engine, summary)
         force = np.linalg.norm(np.asarray(trace.force), axis=-1)
         assert torch.isfinite(torch.from_numpy(force)).all()
     assert abs(tens[0] - tens[1]) < 0.03, tens
