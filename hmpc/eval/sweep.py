@@ -128,17 +128,9 @@ def check_scenarios_point(
     """The check-scenarios recipe of one grid point (its ``out``: ``NAME.json`` in the folder
     named after the base's ``out``), its simulator overrides (the ``env.`` parameters) and
     that folder, where the wandb runs and ``summary.md`` go."""
-    from hmpc.eval.scenario_check import CHECK_SCENARIOS_KEYS
-
     recipe = load_recipe(point["recipe"])
     plain = {k: v for k, v in point.items() if k != "recipe" and not k.startswith("env.")}
-    unknown = set(plain) - CHECK_SCENARIOS_KEYS
-    if unknown:
-        raise UserError(
-            f"sweep point {name}: {sorted(unknown)} are neither check-scenarios keys "
-            f"({sorted(CHECK_SCENARIOS_KEYS)}) nor env.KEY simulator overrides"
-        )
-    recipe = apply_overrides(recipe, plain, f"sweep point {name}")
+    recipe = apply_overrides(recipe, plain, f"sweep point {name}")  # names an unknown key
     env = nest_overrides({k[len("env.") :]: v for k, v in point.items() if k.startswith("env.")})
     root = Path(recipe["out"]).with_suffix("")
     recipe["out"] = str(root / f"{name}.json")
@@ -154,11 +146,10 @@ def check_scenarios_summary(report: dict[str, Any]) -> dict[str, float]:
         if scenario not in report:
             continue
         row = report[scenario]
-        for part in ("", "jittered"):
-            shares = row.get(part, {}) if part else row
-            for field in ("as_in_the_paper", "hooked_on_the_fist"):
-                if field in shares:
-                    out[f"{scenario}/{part + '/' if part else ''}{field}"] = shares[field]
+        for prefix, shares in ((scenario, row), (f"{scenario}/jittered", row.get("jittered"))):
+            if shares:
+                for field in ("as_in_the_paper", "hooked_on_the_fist"):
+                    out[f"{prefix}/{field}"] = shares[field]
         for horizon, oracle in row.get("oracle", {}).items():
             trials = oracle["per_participant"]
             key = f"{scenario}/oracle {horizon}"
@@ -202,19 +193,29 @@ def log_run(run, report: dict[str, Any]) -> None:
     run.summary.update(summary)
 
 
-def evaluate_point(point: dict[str, Any], name: str) -> tuple[dict[str, Any], dict, Path]:
-    """Runs one grid point (Table I, or check-scenarios for a design sweep); returns its
-    report, the run's config and the folder the wandb runs go to."""
+def plan_point(point: dict[str, Any], name: str) -> tuple[dict, dict[str, Any] | None, Path]:
+    """One grid point's recipe (Table I's, or check-scenarios' for a design sweep), its
+    simulator overrides (a design's ``env.`` parameters; None for Table I) and the folder its
+    wandb run goes to; a bad key is a :class:`UserError` naming it."""
     if is_check_scenarios(load_recipe(point["recipe"])):
+        return check_scenarios_point(point, name)
+    recipe, root = table1_recipe(point, name)
+    return recipe, None, root
+
+
+def evaluate_point(
+    point: dict[str, Any], recipe: dict[str, Any], env: dict[str, Any] | None
+) -> tuple[dict[str, Any], dict[str, Any]]:
+    """Runs one planned grid point (:func:`plan_point`); returns its report and its run's
+    config."""
+    if env is not None:
         from hmpc.eval.scenario_check import check_scenarios_from_recipe
 
-        recipe, env, root = check_scenarios_point(point, name)
         report = check_scenarios_from_recipe(copy.deepcopy(recipe), env)
-        return report, {**point, "check_scenarios": recipe}, root
+        return report, {**point, "check_scenarios": recipe}
     from hmpc.eval.table1 import run_table1
 
-    recipe, root = table1_recipe(point, name)
-    return run_table1(copy.deepcopy(recipe)), {**point, "table1": recipe}, root
+    return run_table1(copy.deepcopy(recipe)), {**point, "table1": recipe}
 
 
 def log_point(run, config: dict[str, Any], report: dict[str, Any]) -> None:
@@ -225,17 +226,19 @@ def log_point(run, config: dict[str, Any], report: dict[str, Any]) -> None:
         run.summary.update(check_scenarios_summary(report))
 
 
-def run_point(sweep: dict[str, Any], point: dict[str, Any], mode: str) -> dict[str, Any]:
-    """One grid point, then one wandb run (``mode``: offline / online) logging it."""
+def run_point(
+    sweep: dict[str, Any], point: dict[str, Any], plan: tuple, mode: str
+) -> dict[str, Any]:
+    """One planned grid point, then one wandb run (``mode``: offline / online) logging it."""
     import wandb
 
-    name = run_name(sweep, point)
-    report, config, root = evaluate_point(point, name)
+    recipe, env, root = plan
+    report, config = evaluate_point(point, recipe, env)
     root.mkdir(parents=True, exist_ok=True)
     run = wandb.init(
         project=sweep.get("project", "hmpc"),
         group=sweep["name"],
-        name=name,
+        name=run_name(sweep, point),
         config=config,
         dir=str(root),
         mode=mode,
@@ -247,21 +250,17 @@ def run_point(sweep: dict[str, Any], point: dict[str, Any], mode: str) -> dict[s
 
 
 def run_sweep(path: str | Path, overrides: dict[str, Any] | None = None, agent: bool = False):
-    """Every grid point of the sweep file as a wandb run; returns their Table I reports."""
+    """Every grid point of the sweep file as a wandb run; returns their reports."""
     sweep = load_sweep(path, overrides)
     if agent:
         return _run_agent(sweep)
     mode = os.environ.get("WANDB_MODE", "offline")
     points = grid(sweep)
-    design = is_check_scenarios(load_recipe(sweep["parameters"]["recipe"]["value"]))
-    for point in points:  # fail on a bad key before the first simulation
-        if design:
-            check_scenarios_point(point, run_name(sweep, point))
-        else:
-            table1_recipe(point, run_name(sweep, point))
-    reports = [run_point(sweep, point, mode) for point in points]
-    if design:
-        root = check_scenarios_point(points[0], run_name(sweep, points[0]))[2]
+    # Every point planned first: a bad key fails before the first simulation.
+    plans = [plan_point(point, run_name(sweep, point)) for point in points]
+    reports = [run_point(sweep, p, plan, mode) for p, plan in zip(points, plans, strict=True)]
+    _, env, root = plans[0]
+    if env is not None:  # a design sweep: one table of every point
         table = write_design_table(
             root,
             [run_name(sweep, p) for p in points],
@@ -297,7 +296,8 @@ def _run_agent(sweep: dict[str, Any]) -> list[dict[str, Any]]:
     def one_run() -> None:
         with wandb.init(group=sweep["name"]) as run:
             point = dict(run.config)
-            report, config, _ = evaluate_point(point, run.name or run.id)
+            recipe, env, _ = plan_point(point, run.name or run.id)
+            report, config = evaluate_point(point, recipe, env)
             log_point(run, config, report)
             reports.append(report)
 
