@@ -39,7 +39,7 @@ ARM_CLEARANCE = "arm_clearance"  # (1,) m from the gripper's origin to the arm's
 ARM_NORMAL = "arm_normal"  # (3,) unit vector from the arm's nearest point to the gripper
 REACHED_ELBOW_X = "reached_elbow_x"  # (1,) bool: the gripper's X is at or past the elbow's
 OUT_OF_REACH = "out_of_reach"  # (1,) bool: the gripper left the workspace box
-GRIPPER_COLLISION = "gripper_collision"  # (1,) bool: the gripper itself touched the arm
+GRIPPER_COLLISION = "gripper_collision"  # (1,) bool: the gripper or its held seam hit the arm
 COMPLETE = "dressing_complete"  # (1,) bool: the arm in the sleeve up to the shoulder
 
 # --- learned-model state (hmpc.modules): recurrent states carried in the tensordict ---------

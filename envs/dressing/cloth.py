@@ -331,7 +331,9 @@ class ClothSolver:
         self.damping = torch.tensor(
             [float(g.damping) for g in garments], dtype=torch.float32, device=dev
         )
-        self.grasp_weight = mass[self._pinned].sum(0)  # (B,)
+        # (B,) summed in float64: torch's float32 reduction order depends on the batch's size,
+        # and an env's force must not (one env replayed alone reads what it reads in a batch)
+        self.grasp_weight = mass[self._pinned].double().sum(0).float()
         self._pad_stiffness = torch.tensor(
             [g.grasp_pad_stiffness for g in garments], dtype=torch.float32, device=dev
         )  # (B,) N/m
@@ -432,7 +434,7 @@ class ClothSolver:
                     pad_inv_denom,
                 )
         contact, diverged = _finish(
-            xs, vs, contact, capsules, self.mass / (n * h * h), self._limits
+            xs, vs, contact, capsules, self.mass / (n * h * h), self._limits, self._pinned
         )
 
         def to_mesh(t: torch.Tensor) -> torch.Tensor:  # (V, 3, B) grid -> (V, B, 3) mesh order
@@ -454,16 +456,19 @@ def _finish(
     capsules: torch.Tensor,
     scale: torch.Tensor,
     limits: torch.Tensor,
+    pinned: torch.Tensor,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """The step's contact force (V, 3, B) and divergence flags (B,).
 
     ``contact`` is the sum of the collision passes' -dx, ``scale`` (V, B) is m / (n h^2),
     x, v (V, 3, B) are the final state and ``limits`` holds max_speed^2 and -max_penetration.
+    The depth test skips the ``pinned`` (V,) vertices: they never collide, so one inside the arm
+    is the gripper's hold driven into it (the env's gripper collision), not a divergence.
     """
     finite = torch.isfinite(x).all(0).all(0) & torch.isfinite(v).all(0).all(0)
     fast = (v * v).sum(1).amax(0) > limits[0]
     sdf, _ = _capsule_sdf(torch.nan_to_num(x).unbind(1), capsules[0:3], capsules[3:6], capsules[6])
-    deep = sdf.amin(0) < limits[1]
+    deep = sdf.masked_fill(pinned[:, None], torch.inf).amin(0) < limits[1]
     return contact * scale[:, None], ~finite | fast | deep
 
 

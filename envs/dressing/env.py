@@ -40,6 +40,10 @@ from hmpc.keys import (
 )
 
 GRIPPER_CLEARANCE = 0.02  # m: the gripper's half height; closer to the skin is a collision
+# m: a pinned (held) seam vertex closer to the skin than this is the hold driven into the arm, a
+# gripper collision too: the held arc moves rigidly with the gripper and never collides, so the
+# arm would feel none of its push (with eleven pinned vertices it spans 21 cm of the armhole).
+HOLD_CLEARANCE = 0.0
 
 
 @dataclass(frozen=True)
@@ -60,8 +64,8 @@ class DressingConfig:
     workspace_low: tuple[float, float, float] = (-0.6, -0.45, -0.35)
     workspace_high: tuple[float, float, float] = (0.75, 0.8, 0.6)
     settle_steps: int = 150  # 1.5 s of damped hanging before the tare
-    # m, torso frame: added to the scenario's start position, e.g. (0, 0, -0.03) aims the
-    # catch's bottom seam 3 cm below the fist's centre instead of at it (docs/catch_design.md)
+    # m, torso frame: added to the scenario's start position, e.g. to probe a start height rule
+    # (docs/catch_design.md); the catch's own rule is scenarios.CATCH_SEAM_BELOW_FIST_CENTER
     start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # Per-env material at each reset: GarmentConfig field -> (low, high), drawn uniformly
     # (fields in garment.MATERIAL_FIELDS); empty: every env wears `garment`.
@@ -191,6 +195,7 @@ class DressingEnv(EnvBase):
         self.scenes = [DressingScene(self.config.participant) for _ in range(B)]
         self._grasp_local = self.mesh.rest_positions[self.mesh.grasp].to(dev, torch.float32)
         self._rim = self.mesh.rim.to(dev)
+        self._held = self.mesh.grasp[: self.mesh.n_pinned].to(dev)
         self._x = torch.zeros(V, B, 3, device=dev)
         self._v = torch.zeros_like(self._x)
         self._pos = torch.zeros(B, 3, device=dev)
@@ -483,7 +488,8 @@ class DressingEnv(EnvBase):
         high = torch.tensor(cfg.workspace_high, device=self.device)
         out_of_reach = ((self._pos < low) | (self._pos > high)).any(-1)
         grip_sdf, grip_normal = self._colliders.signed_distance(self._pos[None])
-        collision = grip_sdf[0] < GRIPPER_CLEARANCE
+        hold_sdf, _ = self._colliders.signed_distance(self._x[self._held])
+        collision = (grip_sdf[0] < GRIPPER_CLEARANCE) | (hold_sdf.amin(0) < HOLD_CLEARANCE)
         complete = inside & (progress >= self._shoulder_arc - self._shoulder_r)
         reached = self._pos[:, 0] >= self._elbow_x
         self._passed |= seam_passed_elbow(progress, inside, self._elbow_arc, self._elbow_r)
