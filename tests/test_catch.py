@@ -1,7 +1,5 @@
-"""The catch scenario on validation arms at the shipped physics (issue 26's design,
-docs/catch_design.md: eleven pinned seam vertices held by 100 N/m pads, the knuckle ridge, the
-bottom seam 3 cm below the fist's centre): the straight pull hooks the fist steeply, and ducking
-before the hook gets the opening under it."""
+"""The catch scenario on validation arms: the straight pull hooks the fist, and ducking under it
+in time dresses (issue 26's checks of the scenario, at the shipped physics)."""
 
 from __future__ import annotations
 
@@ -16,61 +14,50 @@ from hmpc.runtime.participants import load_participants
 ARMS = load_participants("recipes/participants.yaml", "validation")[:3]
 
 
-def test_the_straight_pull_hooks_every_fist_steeply_also_with_the_fist_jittered():
-    """Every straight pull (3 arms, and 3 more with Table I's +-1 cm fist jitter) hooks the
-    fist before the elbow's X, the load rising from 1 to 10 N within 3.5 cm of travel (2.5-3.5
-    cm over the 30 validation pulls; 0.2 s of foresight sees 2 cm), inside the strain bounds."""
-    rows = straight_pulls("catch", ARMS) + straight_pulls("catch", ARMS, jitter=0.01, seed=1)
+def test_the_straight_pull_hooks_every_fist():
+    rows = straight_pulls("catch", ARMS)
     for row in rows:
         assert row["stopped_at_10N"] and row["hooked_on_the_fist"], row
         assert not row["sim_error"]
         assert row["from_elbow_x"] < 0  # stopped before the elbow's X: caught, not dressed
-        assert 0 < row["rise_1_to_10N_cm"] < 3.5, row
-        assert row["strain_p99_up_to_stop"] < 0.03 and row["strain_max_up_to_stop"] < 0.10
+        # The slack the hook takes up before it loads (docs/catch_design.md): measured from
+        # the garment's first touch of the fist, and longer than the rise from 1 to 10 N.
+        assert row["touch_to_1N_cm"] > row["rise_1_to_10N_cm"] > 0
 
 
-def test_ducking_before_the_hook_passes_under_the_fist():
-    """8 cm straight down from the start, then +X: the opening passes under the fist with the
-    arm in the sleeve and the next 10 N stop is the upper arm's, 20+ cm past the fist's X (a
-    straight pull stops within 3.5 cm of it, above). A 45-degree duck of 4 cm from the first
-    1 N of a straight pull does not free this hook (the stop 6.8-7.4 cm past the fist's X;
-    docs/catch_design.md)."""
-    env = _catch_env()
+@pytest.fixture(scope="module")
+def ducked():
+    """A scripted path: 8 cm straight down before the opening reaches the fist, then +X at the
+    paper's 0.1 m/s until the trial ends (success: the elbow's X, under 10 N, arm inside)."""
+    env = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=len(ARMS))
+    env.set_participants(ARMS)
     td = env.reset()
-    fist_x = torch.tensor([a.fist_center[0] for a in ARMS])
+    done = torch.zeros(len(ARMS), dtype=torch.bool)
+    success = torch.zeros_like(done)
+    peak = torch.zeros(len(ARMS))
     down = torch.tensor([0.0, 0.0, -0.1, 0.0]).expand(len(ARMS), -1)
     forward = torch.tensor([0.1, 0.0, 0.0, 0.0]).expand(len(ARMS), -1)
-    done = torch.zeros(len(ARMS), dtype=torch.bool)
-    end = {k: torch.zeros(len(ARMS)) for k in ("x", "inside", "stop")}
     for t in range(1500):
         td[keys.ACTION] = down if t < 80 else forward
         nxt = env.step(td)["next"]
-        now = {
-            "x": nxt[keys.MEASUREMENT][:, 0] - fist_x,
-            "inside": nxt[keys.ARM_IN_SLEEVE][:, 0].float(),
-            "stop": nxt[keys.SAFETY_STOP][:, 0].float(),
-        }
-        end = {k: torch.where(done, end[k], now[k]) for k in end}
+        force = torch.linalg.vector_norm(nxt[keys.MEASUREMENT][:, keys.FORCE], dim=-1)
+        peak = torch.where(done, peak, torch.maximum(peak, force))
+        success |= ~done & nxt[keys.SUCCESS][:, 0]
         done |= nxt["done"][:, 0]
         if done.all():
             break
         td = nxt
-    assert done.all() and (end["stop"] == 1).all()
-    assert (end["x"] > 0.2).all() and (end["inside"] == 1).all()
+    return done, success, peak
 
 
-def _catch_env(garment: dict | None = None) -> DressingEnv:
-    """A noise-free catch env of the ARMS, in the shipped garment or ``garment``'s overrides."""
-    config = DressingConfig.from_dict(
-        {"scenario": "catch", "velocity_noise": 0.0, "garment": garment or {}}
-    )
-    env = DressingEnv(config, batch_size=len(ARMS))
-    env.set_participants(ARMS)
-    return env
+def test_ducking_under_the_fist_in_time_dresses_every_arm(ducked):
+    done, success, peak = ducked
+    assert done.all() and success.all()
+    assert peak.max() < 10.0
 
 
-# The fifth round's design point (docs/catch_design.md): the third round's garment (a stiffer,
-# wider opening held by five pinned vertices and 1,000 N/m pads) on the shipped fist and start.
+# The fifth round's design point (docs/catch_design.md): the third round's garment, a ridge
+# over the fist's bare lower front, and the seam met 3 cm below the fist's centre.
 RIDGE_GARMENT = {
     "opening_radius": 0.095,
     "cuff_radius": 0.07,
@@ -81,12 +68,37 @@ RIDGE_GARMENT = {
     "shear_stiffness": 500.0,
     "bend_stiffness": 30.0,
 }
+RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift": -0.01}
+
+
+# The eighth round's (docs/catch_design.md): the shipped fabric and opening, held by eleven
+# pinned seam vertices (150 deg of the armhole) with 100 N/m pads, the same ridge and start.
+WIDE_HOLD_GARMENT = {"grasp_half_width": 5, "grasp_pad_stiffness": 100.0}
+
+
+def _ridge_catch(garment: dict) -> tuple[DressingEnv, list]:
+    """A catch env of the ARMS with the ridge fist, the seam 3 cm low and ``garment``."""
+    import dataclasses
+
+    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
+    config = DressingConfig.from_dict(
+        {
+            "scenario": "catch",
+            "velocity_noise": 0.0,
+            "garment": garment,
+            "participant": RIDGE,
+            "start_offset": [0.0, 0.0, -0.03],
+        }
+    )
+    env = DressingEnv(config, batch_size=len(arms))
+    env.set_participants(arms)
+    return env, arms
 
 
 def _late_duck(trigger: float, drop: float = 0.04, garment: dict = RIDGE_GARMENT) -> torch.Tensor:
     """+X at 0.1 m/s until |F| reaches ``trigger`` N, forward_down (45 deg) for ``drop`` m, then
     +X; returns how far past the fist's X each trial's 10 N stop fired [m]."""
-    env, arms = _catch_env(garment), ARMS
+    env, arms = _ridge_catch(garment)
     td = env.reset()
     z0 = td[keys.MEASUREMENT][:, 2].clone()
     phase = torch.zeros(len(arms), dtype=torch.long)  # 0 forward, 1 ducking, 2 forward again
@@ -121,3 +133,50 @@ def test_a_duck_frees_the_ridge_hook_only_while_its_load_is_small():
     for early in (1.0, 2.0):
         assert (_late_duck(early) > 0.2).all()
     assert (_late_duck(4.0) < 0.12).all()
+
+
+def test_the_wide_hold_hooks_steeply_on_the_ridge_also_with_the_fist_jittered():
+    """The eighth round's design: every straight pull (3 arms, and 3 more with Table I's +-1 cm
+    fist jitter) hooks the fist, the load rising from 1 to 10 N within 3.5 cm of travel (2.3-3.1
+    cm measured over 30 pulls; 0.2 s of foresight sees 2 cm), inside the strain bounds."""
+    import dataclasses
+
+    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
+    env = {"garment": WIDE_HOLD_GARMENT, "participant": RIDGE, "start_offset": [0.0, 0.0, -0.03]}
+    rows = straight_pulls("catch", arms, env=env) + straight_pulls(
+        "catch", arms, env=env, jitter=0.01, seed=1
+    )
+    for row in rows:
+        assert row["as_in_the_paper"] and not row["sim_error"], row
+        assert 0 < row["rise_1_to_10N_cm"] < 3.5, row
+        assert row["strain_p99_up_to_stop"] < 0.03 and row["strain_max_up_to_stop"] < 0.10
+
+
+def test_ducking_before_the_hook_passes_the_wide_holds_fist():
+    """8 cm straight down from the start, then +X: the opening passes under the fist with the
+    arm in the sleeve and the next 10 N stop is the upper arm's, 20+ cm past the fist's X (a
+    straight pull stops within 3.5 cm of it, above). A 45-degree duck of 4 cm from the first
+    1 N of a straight pull does not free this hook (the stop 6.8-7.4 cm past the fist's X;
+    docs/catch_design.md)."""
+    env, arms = _ridge_catch(WIDE_HOLD_GARMENT)
+    td = env.reset()
+    fist_x = torch.tensor([a.fist_center[0] for a in arms])
+    down = torch.tensor([0.0, 0.0, -0.1, 0.0]).expand(len(arms), -1)
+    forward = torch.tensor([0.1, 0.0, 0.0, 0.0]).expand(len(arms), -1)
+    done = torch.zeros(len(arms), dtype=torch.bool)
+    end = {k: torch.zeros(len(arms)) for k in ("x", "inside", "stop")}
+    for t in range(1500):
+        td[keys.ACTION] = down if t < 80 else forward
+        nxt = env.step(td)["next"]
+        now = {
+            "x": nxt[keys.MEASUREMENT][:, 0] - fist_x,
+            "inside": nxt[keys.ARM_IN_SLEEVE][:, 0].float(),
+            "stop": nxt[keys.SAFETY_STOP][:, 0].float(),
+        }
+        end = {k: torch.where(done, end[k], now[k]) for k in end}
+        done |= nxt["done"][:, 0]
+        if done.all():
+            break
+        td = nxt
+    assert done.all() and (end["stop"] == 1).all()
+    assert (end["x"] > 0.2).all() and (end["inside"] == 1).all()

@@ -36,11 +36,11 @@ def hanging(garments: list[GarmentConfig], cfg: SolverConfig) -> tuple[ClothSolv
     return solver, torch.stack(shapes, 1).contiguous()
 
 
-# The shipped garment (eleven pinned seam vertices with 100 N/m pads, the catch design of
-# docs/catch_design.md), and the one-vertex pinch it replaced.
+# The shipped garment, and the catch design of the eighth round (docs/catch_design.md): eleven
+# pinned seam vertices with 100 N/m pads.
 GARMENTS = {
     "shipped": GarmentConfig(),
-    "one_vertex": GarmentConfig(grasp_half_width=0, grasp_pad_stiffness=0.0),
+    "wide_hold": GarmentConfig(grasp_half_width=5, grasp_pad_stiffness=100.0),
 }
 
 
@@ -92,7 +92,7 @@ def test_hooked_on_a_rod_the_fabric_barely_stretches(rod_pull):
 
 @pytest.mark.xfail(
     strict=True,
-    reason="issue 10's target, not met: 1 -> 10 N takes 6.7 cm (9.0 cm on one vertex); the opening "
+    reason="issue 10's target, not met: 1 -> 10 N takes 9.0 cm (6.7 cm held wide); the opening "
     "turns and folds about the grasp before the fabric to the rod is taut "
     "(docs/log/results-2026-12.md, Physics)",
 )
@@ -106,59 +106,44 @@ def test_hooked_on_a_rod_the_force_rises_from_1_to_10_n_within_3_cm(rod_pull):
     assert float(travel[-1] - travel[first]) <= 0.03
 
 
-def jerk(
-    garments: list[GarmentConfig],
-    cfg: SolverConfig,
-    steps: int,
-    colliders: Colliders,
-    nudge: float = 0.0,
-) -> tuple[torch.Tensor, list]:
-    """The solver from the garments hanging (settled by the native solver, so that every
-    backend starts from the same state; each vertex moved by ``nudge`` m at random, if set),
-    while the gripper jerks them along +X at 3 m/s: (final positions, every step's result)."""
-    _, x = hanging(garments, dataclasses.replace(cfg, backend="native"))
-    solver = ClothSolver(garments, cfg)
-    if nudge:
-        x += nudge * torch.randn(x.shape, generator=torch.Generator().manual_seed(0))
-    v = torch.zeros_like(x)
-    grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(len(garments), 3)
-    fast = STEP.expand(len(garments), 3) * 30
-    outs = []
-    for _ in range(steps):
-        outs.append(solver.step(x, v, grasp, grasp + fast, origin, origin + fast, colliders, DT))
-        grasp, origin = grasp + fast, origin + fast
-    return x, outs
-
-
 def jerk_both_backends(
     garments: list[GarmentConfig], cfg: SolverConfig, steps: int, colliders: Colliders
 ) -> list[tuple[torch.Tensor, list]]:
-    """:func:`jerk` with the native and with the torch solver."""
-    return [
-        jerk(garments, dataclasses.replace(cfg, backend=backend), steps, colliders)
-        for backend in ("native", "torch")
-    ]
+    """The native and the torch solver from the same hanging garments (settled once, by the
+    native solver: with pads, 150 steps of a swinging hang let float32 rounding drift the two
+    backends' rest shapes 0.1-0.7 mm apart), while the gripper jerks them along +X at 3 m/s:
+    (final positions, every step's result) per backend."""
+    _, start = hanging(garments, dataclasses.replace(cfg, backend="native"))
+    states = []
+    for backend in ("native", "torch"):
+        solver = ClothSolver(garments, dataclasses.replace(cfg, backend=backend))
+        x, v = start.clone(), torch.zeros_like(start)
+        grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(len(garments), 3)
+        fast = STEP.expand(len(garments), 3) * 30
+        outs = []
+        for _ in range(steps):
+            outs.append(
+                solver.step(x, v, grasp, grasp + fast, origin, origin + fast, colliders, DT)
+            )
+            grasp, origin = grasp + fast, origin + fast
+        states.append((x, outs))
+    return states
 
 
 @pytest.mark.parametrize("grasp_sweeps", [0, 2])
 def test_native_backend_matches_the_torch_reference(grasp_sweeps):
     """The C substep and the torch one take the same steps, in contact and under load (with
-    the extra sweeps near the grasp too). They differ by float32 rounding (~1e-5 m a step)
-    until the rod is met; contact amplifies any difference (stick or slip), so after 12 steps
-    they must lie within the torch solver's own spread under a 1e-6 m nudge (0.2 mm against
-    1.7 mm measured with the sweeps; 0.08 mm against 0.06 mm without, hence the 0.1 mm
-    floor). (3 m/s reaches the rod in 7 steps.)"""
+    the extra sweeps near the grasp too). They differ by float32 rounding (~1e-5 m after one
+    step), which contact with the rod amplifies: up to ~2e-4 m after 12 steps of the
+    one-vertex pinch, whose opening swings more freely. (3 m/s reaches the rod in a few steps.)"""
     cfg = SolverConfig(substeps=8, grasp_sweeps=grasp_sweeps)
     garments = [GarmentConfig(), GarmentConfig(friction=0.5)]
     (x_n, out_n), (x_t, out_t) = jerk_both_backends(garments, cfg, 12, rod(2))
     assert (out_n[-1].contact_force.abs().sum() > 0).item(), "no contact: the test tests nothing"
-    torch_cfg = dataclasses.replace(cfg, backend="torch")
-    x_nudged, _ = jerk(garments, torch_cfg, 12, rod(2), nudge=1e-6)
-    floor = float((x_t - x_nudged).abs().max())
-    assert float((x_n - x_t).abs().max()) <= max(floor, 1e-4), floor
-    for a, b in zip(out_n[:7], out_t[:7], strict=True):  # before the rod: rounding only
-        assert float(a.contact_force.abs().sum()) == 0.0
-        assert torch.allclose(a.gripper_force, b.gripper_force, atol=1e-4, rtol=1e-4)
+    assert torch.allclose(x_n, x_t, atol=3e-4)
+    for a, b in zip(out_n, out_t, strict=True):
+        assert torch.allclose(a.gripper_force, b.gripper_force, atol=2e-3, rtol=1e-3)
+        assert torch.allclose(a.gripper_torque, b.gripper_torque, atol=1e-3, rtol=1e-3)
 
 
 def test_native_pads_match_the_torch_reference():
@@ -186,13 +171,10 @@ def test_every_env_wears_its_own_material():
     assert weight[1] / weight[0] == pytest.approx(1.3, rel=1e-5)
     v = torch.zeros_like(x)
     grasp, origin = x[solver.mesh.grasp].clone(), torch.zeros(3, 3)
-    lift = []
     for _ in range(20):
         out = solver.step(x, v, grasp, grasp, origin, origin, far(3), DT)
-        lift.append(out.gripper_force[:, 2])
-    # Hanging still, the pads' springs ringing down: over the steps the gripper holds each
-    # garment's own weight.
-    assert torch.stack(lift).mean(0) == pytest.approx(-weight, rel=0.03)
+    # Hanging still: the gripper holds each garment's own weight.
+    assert out.gripper_force[:, 2] == pytest.approx(-weight, rel=0.03)
     e = solver.mesh.stretch_edges
     strain = (
         torch.linalg.vector_norm(x[e[:, 0]] - x[e[:, 1]], dim=-1)
@@ -246,7 +228,7 @@ def far(batch: int) -> Colliders:
 def test_a_batch_holds_one_topology():
     solver = ClothSolver([GarmentConfig()], SolverConfig(substeps=2))
     with pytest.raises(ValueError, match="topology"):
-        solver.set_garments([GarmentConfig(n_around=32)])
+        solver.set_garments([GarmentConfig(n_around=16)])
 
 
 def test_bad_solver_settings_are_named():

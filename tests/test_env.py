@@ -17,6 +17,7 @@ from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.envs.dressing.anthropometry import ANTHROPOMETRY_RANGES, Anthropometry
 from hmpc.envs.dressing.env import settled_sleeve
+from hmpc.envs.dressing.garment import GarmentConfig
 from hmpc.envs.dressing.scenarios import Scenario, get_scenario, register_scenario
 
 SPEED = 0.1  # m/s, the paper's straight-line pull
@@ -164,9 +165,7 @@ def test_full_arm_start_clears_the_largest_fist_and_catches_at_the_elbow():
     assert fist_load[over_fist_and_forearm].max().item() < 3.0
     assert log["safety"].any(0).all(), "every pull should be stopped at the elbow"
     stop_x = torch.stack([x[~x[:, b].isnan(), b][-1] for b in range(3)])
-    # At the elbow: past the fist and forearm, the gripper at most 20 cm past the elbow's X.
-    elbow_front = elbow_x - big.elbow_radius - 0.03
-    assert (stop_x > elbow_front).all() and (stop_x < elbow_x + 0.2).all()
+    assert (stop_x > elbow_x).all() and (stop_x < elbow_x + 0.2).all()
 
 
 def test_full_arm_straight_strain_bounded_while_aligned(full_arm_straight):
@@ -255,19 +254,12 @@ def test_catch_straight_catches_on_the_fist(catch_runs):
     assert not bool(log["success"][:, 0].any())
 
 
-def test_catch_lowered_in_time_passes_under_the_fist(catch_runs):
-    """Lowered from 8 cm before the fist, the opening passes under it with the arm inside and
-    slides on along the forearm: the fist carries nothing when the trial ends, at the elbow
-    (there the lowered seam hooks: the catch's success needs the opening raised again, as the
-    oracle does; docs/catch_design.md)."""
-    env, log = catch_runs
-    arm = env.participants[1]
-    x = log["pos"][:, 1, 0]
-    stop = int((~torch.isnan(x)).sum()) - 1
-    assert bool(log["inside"][stop, 1])
-    assert float(log["progress"][stop, 1]) > arm.forearm_length - arm.elbow_radius
-    fmap = log["fmap"][stop, 1]
-    assert float(fmap[keys.TAXELS_FIST].sum()) < 0.1 * float(fmap.sum())
+def test_catch_lowered_in_time_passes(catch_runs):
+    _, log = catch_runs
+    assert not bool(log["safety"][:, 1].any())
+    assert bool(log["success"][:, 1].any())
+    assert bool(log["inside"][log["success"][:, 1], 1].all())  # success needs the arm inside
+    assert nanmax(log["force"][:, 1]) < 10.0
 
 
 # --- 7: a miss is not success --------------------------------------------------------------------
@@ -430,24 +422,9 @@ def test_unknown_config_key_raises():
         DressingConfig.from_dict({"garment": {"radius": 1}})
 
 
-def test_the_catch_starts_with_the_bottom_seam_below_the_fists_centre():
-    """The catch's start rule: the settled opening's lowest seam vertex hangs
-    CATCH_SEAM_BELOW_FIST_CENTER below the fist's centre, the opening START_GAP in front."""
-    from hmpc.envs.dressing.scenarios import CATCH_SEAM_BELOW_FIST_CENTER, START_GAP
-
-    env = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=1)
-    env.reset()
-    arm = env.participants[0]
-    rim = env.cloth_positions()[0, env.mesh.rim]
-    bottom = rim[rim[:, 2].argmin()]
-    assert abs(float(bottom[2]) - (arm.fist_center[2] - CATCH_SEAM_BELOW_FIST_CENTER)) < 1e-4
-    front = arm.fist_center[0] - arm.fist_radius
-    assert front - START_GAP - 0.05 < float(bottom[0]) < front
-
-
 def test_start_offset_moves_the_start_and_nothing_else():
-    """``start_offset`` shifts the scenario's start (a start height rule probed); the fist stays
-    where the listed arm has it. Bad offsets are named."""
+    """``start_offset`` shifts the scenario's start (the catch's seam aimed lower on the fist);
+    the fist stays where the listed arm has it. Bad offsets are named."""
     base = DressingEnv(DressingConfig(scenario="catch", velocity_noise=0.0), batch_size=1)
     lowered = DressingEnv(
         DressingConfig(scenario="catch", velocity_noise=0.0, start_offset=(0.0, 0.0, -0.03)),
@@ -483,14 +460,18 @@ def test_scripted_path_dresses_the_full_arm():
 
 
 def test_the_held_seam_driven_into_the_arm_is_a_gripper_collision_not_a_divergence():
-    """The pinned seam arc moves rigidly with the gripper and never collides, so the arm would
-    feel none of its push: once a held vertex is inside the arm the trial has a gripper
-    collision (the gripper itself 10+ cm away), and pushing on 2.5 cm deeper, past the
-    solver's divergence depth, is still not a sim error."""
+    """Pinned seam vertices move rigidly with the gripper and never collide, so the arm would
+    feel none of their push: once one is inside the arm the trial has a gripper collision,
+    and pushing on 2.5 cm deeper, past the solver's divergence depth, is never a sim error.
+    Checked on a wide hold (eleven pinned vertices, an arc 21 cm across, docs/catch_design.md)
+    pushed sideways into the forearm while the gripper itself stays 10+ cm away."""
     from hmpc.envs.dressing.env import HOLD_CLEARANCE
     from hmpc.keys import GRIPPER_COLLISION
 
-    env = DressingEnv(DressingConfig(scenario="full_arm", velocity_noise=0.0), batch_size=1)
+    wide = GarmentConfig(grasp_half_width=5, grasp_pad_stiffness=100.0)
+    env = DressingEnv(
+        DressingConfig(scenario="full_arm", velocity_noise=0.0, garment=wide), batch_size=1
+    )
     arm = env.participants[0]
     # Beside the forearm's middle, the held arc's end 2 cm off its side; then sideways into it.
     mid = arm.fist_center[0] + 0.5 * arm.forearm_length

@@ -17,10 +17,7 @@ from hmpc.envs.dressing.env import settled_sleeve
 from hmpc.envs.dressing.garment import GarmentConfig, build_sleeve
 
 DT = 0.01
-# One pinched seam vertex (a fingertip's pinch), bare and with pads: the pads' geometry and law
-# are read on it; the shipped hold (eleven pinned vertices, 100 N/m pads) is checked for balance.
-PINCH = GarmentConfig(grasp_half_width=0, grasp_pad_stiffness=0.0)
-HELD = dataclasses.replace(PINCH, grasp_pad_stiffness=300.0)
+HELD = GarmentConfig(grasp_pad_stiffness=300.0)
 
 
 def far() -> Colliders:
@@ -44,7 +41,7 @@ def hang(garment: GarmentConfig, steps: int = 300, grasp_sweeps: int = 2):
 
 
 def test_the_pads_are_the_first_ring_around_the_pinch():
-    mesh = build_sleeve(PINCH)
+    mesh = build_sleeve(GarmentConfig())
     pinned, pads = mesh.grasp[: mesh.n_pinned], mesh.grasp[mesh.n_pinned :]
     assert len(set(pinned.tolist()) & set(pads.tolist())) == 0
     # The pinched column (3 strip rows, the seam's top vertex, the sleeve's next ring) and every
@@ -58,15 +55,15 @@ def test_the_pads_are_the_first_ring_around_the_pinch():
 def test_a_wider_pad_reach_adds_the_next_rings_and_keeps_the_pinch():
     """`grasp_pad_reach` r: the pads are every vertex within r grid steps of a pinched one, so
     reach 2 holds the first ring and the second one round it, the pinch unchanged."""
-    near = build_sleeve(PINCH)
-    wide = build_sleeve(dataclasses.replace(PINCH, grasp_pad_reach=2))
+    near = build_sleeve(GarmentConfig())
+    wide = build_sleeve(GarmentConfig(grasp_pad_reach=2))
     assert torch.equal(near.grasp[: near.n_pinned], wide.grasp[: wide.n_pinned])
     pads_near = set(near.grasp[near.n_pinned :].tolist())
     pads_wide = set(wide.grasp[wide.n_pinned :].tolist())
     # 5 pinned rows of one column (strip to sleeve; the strip's edge is the grid's first row):
     # reach 2 spans columns -2..2 and two more sleeve rings, 5 x 7 vertices
     assert pads_near < pads_wide and len(pads_wide) == 5 * 7 - 5
-    assert dataclasses.replace(PINCH, grasp_pad_reach=2).topology() != PINCH.topology()
+    assert GarmentConfig(grasp_pad_reach=2).topology() != GarmentConfig().topology()
 
 
 @pytest.mark.parametrize("reach", [1, 3])
@@ -86,20 +83,10 @@ def test_the_gripper_carries_the_weight_with_the_pads_sharing_it(reach):
     assert -float(pad_pull[2]) > 0.3 * weight, "the pads carry little load: nothing tested"
 
 
-def test_the_shipped_hold_carries_the_weight():
-    """The shipped hold (eleven pinned seam vertices, 100 N/m pads) at rest: the gripper
-    reports the gown's weight, nothing sideways."""
-    solver, x, out = hang(GarmentConfig())
-    weight = float(solver.total_mass[0]) * 9.81
-    assert float(out.gripper_force[0, 2]) == pytest.approx(-weight, rel=0.03)
-    assert float(out.gripper_force[0, :2].abs().max()) < 0.01 * weight
-
-
-@pytest.mark.parametrize("garment", [HELD, GarmentConfig()], ids=["pinch_pads", "shipped"])
-def test_the_gripper_torque_balances_the_weights_moment(garment):
+def test_the_gripper_torque_balances_the_weights_moment():
     """At rest the garment's pull on the gripper has the moment of its weight about the grasp's
     origin: sum over vertices of r x m g (the pads' moments included)."""
-    solver, x, out = hang(garment)
+    solver, x, out = hang(HELD)
     mass = solver.mesh.mass.double()
     g = torch.tensor([0.0, 0.0, -9.81], dtype=torch.float64)
     moment = torch.linalg.cross(x, mass[:, None] * g.expand_as(x)).sum(0)
@@ -111,7 +98,7 @@ def test_pads_hold_the_opening_upright_where_a_bare_pinch_lets_it_tilt():
     bottom swings ~12 cm along X from its top); held by the pads it hangs nearer its sewn plane
     (x = const) and so reaches lower."""
     tilt, drop = {}, {}
-    for name, garment in {"bare": PINCH, "pads": HELD}.items():
+    for name, garment in {"bare": GarmentConfig(), "pads": HELD}.items():
         x = settled_sleeve(garment, SolverConfig(), 300, "cpu")[0]
         rim = x[build_sleeve(garment).rim]
         tilt[name] = float(rim[:, 0].max() - rim[:, 0].min())
@@ -134,8 +121,8 @@ def test_the_fingers_lie_across_the_fists_front_with_grooves_between():
     other, touching, so that the front has a groove between neighbours; the bare fist has none."""
     from hmpc.envs.dressing.anthropometry import Anthropometry
 
-    bare = Anthropometry(fingers=0)
-    arm = Anthropometry(fingers=3, finger_radius=0.013, finger_wrap=0.0, finger_lift=0.0)
+    bare = Anthropometry()
+    arm = Anthropometry(fingers=3, finger_radius=0.013)
     caps = arm.capsules()
     assert len(caps) == len(bare.capsules()) + 3
     fingers = [c for c in caps if c[0].startswith("finger")]
@@ -160,8 +147,8 @@ def test_lifted_fingers_leave_the_fists_lower_front_bare():
 
     from hmpc.envs.dressing.anthropometry import Anthropometry
 
-    centred = Anthropometry(fingers=2, finger_radius=0.013, finger_wrap=0.0, finger_lift=0.0)
-    lifted = dataclasses.replace(centred, finger_lift=0.01)
+    centred = Anthropometry(fingers=2, finger_radius=0.013)
+    lifted = Anthropometry(fingers=2, finger_radius=0.013, finger_lift=0.01)
     for (_, _, a, b, _), (_, _, la, lb, _) in zip(
         centred.capsules()[1:3], lifted.capsules()[1:3], strict=True
     ):

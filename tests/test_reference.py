@@ -54,12 +54,9 @@ def test_mesh_conversion(arm: Anthropometry) -> None:
     pinned = mesh.grasp[: mesh.n_pinned].numpy()
     np.testing.assert_array_equal(m.eq_obj1id, bodies[pinned])
     np.testing.assert_allclose(m.eq_data[:, 3:6], mesh.rest_positions.numpy()[pinned], atol=1e-9)
-    # the seam's skip-one springs at the hem's stiffness, and a spring per axis for each pad
-    n_pads = len(mesh.grasp) - mesh.n_pinned
-    assert m.ntendon == garment.n_around + 3 * n_pads
-    hem = m.tendon_stiffness == garment.hem_bend_stiffness
-    assert hem.sum() == garment.n_around
-    np.testing.assert_allclose(m.tendon_stiffness[~hem], garment.grasp_pad_stiffness)
+    # the seam's skip-one springs, at their rest lengths and stiffness
+    assert m.ntendon == garment.n_around
+    np.testing.assert_allclose(m.tendon_stiffness, garment.hem_bend_stiffness)
     # the arm's capsules and spheres, and the material
     assert m.ngeom == len(arm.capsules())
     np.testing.assert_allclose(m.geom_size[:, 0], [c[-1] for c in arm.capsules()])
@@ -79,19 +76,19 @@ def test_mesh_conversion(arm: Anthropometry) -> None:
     assert np.isfinite(out.gripper_force).all() and out.gripper_force[2] < 0
 
 
-# The shipped physics is the catch design of docs/catch_design.md's eighth round (eleven pinned
-# seam vertices with 100 N/m pads, the ridge fist, the seam 3 cm low). Measured: 1 -> 10 N over
-# 2.7 cm ours, 2.5 cm MuJoCo; 10 N at 0.217 / 0.198 m of travel. The design it replaced: one
-# pinched seam vertex, a bare fist, the seam met at the fist's centre.
-ONE_VERTEX = {
-    "garment": {"grasp_half_width": 0, "grasp_pad_stiffness": 0.0},
-    "participant": {"fingers": 0, "finger_radius": 0.011, "finger_wrap": 0.0, "finger_lift": 0.0},
-    "start_offset": [0.0, 0.0, 0.03],
+# The catch design of docs/catch_design.md's eighth round: the shipped fabric held by eleven
+# pinned seam vertices with 100 N/m pads, the ridge fist, the seam 3 cm low. Measured: 1 -> 10
+# N over 2.7 cm ours, 2.5 cm MuJoCo; 10 N at 0.217 / 0.198 m of travel.
+RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift": -0.01}
+DESIGN_I = {
+    "garment": {"grasp_half_width": 5, "grasp_pad_stiffness": 100.0},
+    "participant": RIDGE,
+    "start_offset": [0.0, 0.0, -0.03],
 }
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("design", [{}, ONE_VERTEX], ids=["shipped", "one_vertex"])
+@pytest.mark.parametrize("design", [{}, DESIGN_I], ids=["shipped", "design_I"])
 def test_both_engines_hold_the_weight_and_hook_on_the_straight_catch(
     arm: Anthropometry, design: dict
 ) -> None:
@@ -114,7 +111,7 @@ def test_both_engines_hold_the_weight_and_hook_on_the_straight_catch(
         ten = summary["first_above_10N"]
         assert ten["x_from_fist_m"] < elbow_x - float(arm.fist_center[0]) - 0.05, summary
         tens.append(ten["travel_m"])
-        if not design:  # the shipped hold's steep hook, in both engines
+        if design:  # the design's steep hook, in both engines
             assert summary["rise_1_to_10N_m"] < 0.035, (trace.engine, summary)
         force = np.linalg.norm(np.asarray(trace.force), axis=-1)
         assert torch.isfinite(torch.from_numpy(force)).all()

@@ -67,14 +67,11 @@ def test_an_unknown_scenario_or_count_is_a_user_error(tmp_path):
 
 
 def test_a_simulator_override_reaches_the_pulls_and_a_bad_one_is_named(tmp_path):
-    """``--set`` checks a candidate garment: the pulls run on it (a one-vertex pinch with stiff
-    pads hangs its opening lower than the bare pinch, so the catch start moves up with it),
-    and an unknown key is one line."""
+    """``--set`` checks a candidate garment: the pulls run on it (a pinch with stiff pads hangs
+    its opening lower, so the catch start moves up with it), and an unknown key is one line."""
     arms = load_participants(LISTS, "validation")[:1]
-    pinch = {"grasp_half_width": 0, "grasp_pad_stiffness": 0.0}
-    bare = straight_pulls("catch", arms, max_steps=2, env={"garment": pinch})
-    padded = {"garment": {**pinch, "grasp_pad_stiffness": 300.0}}
-    held = straight_pulls("catch", arms, max_steps=2, env=padded)
+    bare = straight_pulls("catch", arms, max_steps=2)
+    held = straight_pulls("catch", arms, max_steps=2, env={"garment": {"grasp_pad_stiffness": 300}})
     assert held[0]["gripper_z_at_start"] > bare[0]["gripper_z_at_start"] + 0.01
     from hmpc.eval.scenario_check import scenario_config
 

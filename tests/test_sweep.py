@@ -104,7 +104,7 @@ def test_a_design_sweep_runs_check_scenarios_per_point_and_tables_them(tmp_path)
     sweep_file.write_text(yaml.safe_dump(sweep))
     reports = run_sweep(sweep_file)
     assert [r["env"]["garment"]["grasp_pad_stiffness"] for r in reports] == [0, 1000]
-    assert all(r["env"]["garment"]["grasp_half_width"] == 5 for r in reports)
+    assert all(r["env"]["start_offset"] == [0, 0, -0.03] for r in reports)
     assert all(len(r["catch"]["rows"]) == 1 for r in reports)
     names = [
         "env.garment.grasp_half_width=5-env.garment.grasp_pad_stiffness=" + k for k in ("0", "1000")

@@ -74,21 +74,20 @@ class Anthropometry:
     # The curled fingers across the fist's front (thumb up, palm in: they lie one above the
     # other), each a capsule along Y of radius finger_radius flush with the fist's front, with a
     # groove between neighbours in which a seam can lodge; 0: the bare upright capsule. Not
-    # sampled. The default is the catch design's knuckle ridge (docs/catch_design.md, eighth
-    # round): one 1.5 cm finger wrapped half round the fist, 1 cm below its centre.
-    fingers: int = 1
-    finger_radius: float = 0.015
+    # sampled.
+    fingers: int = 0
+    finger_radius: float = 0.011
     # Radians of the fist's circumference each finger wraps, centred on its front: a knuckle row
     # that curls round the fist as a real one does, its centreline on the fist's surface (so
     # the grooves between fingers are finger_radius deep all along, and do not run out at the
     # fist's sides), in FINGER_SEGMENTS capsules (on the radius of the fist's straight part:
     # a finger above it, on the cap, stands 1-2 mm prouder). 0: straight capsules along Y,
     # 0.6 fist_radius each side, flush with the front.
-    finger_wrap: float = math.pi
+    finger_wrap: float = 0.0
     # Height of the finger stack's centre above the fist's centre: fingers lifted towards the
     # fist's top leave its lower front smooth (a ridge a seam pulled up and forward lodges
     # under, and one pulled down slides off). 0: the stack centred on the fist.
-    finger_lift: float = -0.01
+    finger_lift: float = 0.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.fist_half_height) and self.fist_half_height >= 0):

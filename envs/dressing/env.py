@@ -64,8 +64,8 @@ class DressingConfig:
     workspace_low: tuple[float, float, float] = (-0.6, -0.45, -0.35)
     workspace_high: tuple[float, float, float] = (0.75, 0.8, 0.6)
     settle_steps: int = 150  # 1.5 s of damped hanging before the tare
-    # m, torso frame: added to the scenario's start position, e.g. to probe a start height rule
-    # (docs/catch_design.md); the catch's own rule is scenarios.CATCH_SEAM_BELOW_FIST_CENTER
+    # m, torso frame: added to the scenario's start position, e.g. (0, 0, -0.03) aims the
+    # catch's bottom seam 3 cm below the fist's centre instead of at it (docs/catch_design.md)
     start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     # Per-env material at each reset: GarmentConfig field -> (low, high), drawn uniformly
     # (fields in garment.MATERIAL_FIELDS); empty: every env wears `garment`.

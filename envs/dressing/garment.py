@@ -14,8 +14,8 @@ Geometry (metres, in the gripper's frame with the armhole's top at the origin):
   meets the fist; sewn into the gown body it keeps its shape, so a hooked seam carries load at
   once (the opening cannot simply fold away).
 - The gripper pinches the top of the armhole: ``2 * grasp_half_width + 1`` seam vertices and the
-  fabric just behind (sleeve) and above (gown) them. The default is eleven seam vertices, the
-  top third of the armhole gathered in the hand: the opening hangs from them and faces the fist.
+  fabric just behind (sleeve) and above (gown) them. The default is one seam vertex, a
+  fingertip's pinch: the opening hangs from it and faces the fist.
 - The **pads** around the pinch (``grasp_pad_stiffness``): a PR2's fingertips clamp a fold of
   fabric between two pads ~2 cm across, and its arm is compliant, so the opening neither pivots
   freely about the pinch nor is held rigidly. Every vertex within ``grasp_pad_reach`` grid steps
@@ -105,15 +105,15 @@ class GarmentConfig:
     # every catch and 0.65 holds it (docs/log/results-2026-12.md).
     friction: float = 0.65
     damping: float = 1.0  # 1/s, air drag
-    # Eleven pinched seam vertices (the top third of the armhole), held softly by the pads: the
-    # catch design (docs/catch_design.md, eighth round). One vertex lets the opening pivot
-    # freely, so a hooked seam drags 15 cm past the fist; eleven held by stiff pads (1,000 N/m)
-    # keep the opening so square that full_arm's oracle stalls on the upper arm (5/10).
-    grasp_half_width: int = 5
+    # One pinched seam vertex (2.9 cm of seam), as near a PR2 fingertip as the mesh allows; with
+    # the grasp's springs converged (SolverConfig.grasp_sweeps) a wider arc holds the opening so
+    # stiffly that the hooked seam rides up over the fist (docs/log/results-2026-12.md,
+    # thirteenth session).
+    grasp_half_width: int = 0
     # N/m: the fingertip pads around the pinch (module doc) hold each fabric vertex next to a
     # pinched one at its place in the gripper by a spring this stiff; 0: a bare pinch that the
     # opening pivots about.
-    grasp_pad_stiffness: float = 100.0
+    grasp_pad_stiffness: float = 0.0
     # grid steps from a pinched vertex that the pads reach (module doc): 1, the fingertips' pads
     grasp_pad_reach: int = 1
 

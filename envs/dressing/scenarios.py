@@ -42,10 +42,6 @@ START_GAP = 0.15  # m between the fist's front and the opening
 # trials (+-1 cm fist jitter): a catch scenario inside the full-arm one
 # (docs/log/results-2026-12.md).
 FULL_ARM_SEAM_BELOW_FIST = 0.015
-# m between the fist's centre and the bottom seam at the catch start. A seam hooked at the
-# centre is not freed by a scripted duck at the first 1 N (0/10 validation arms); 3 cm lower,
-# 4 cm of descent frees it (10/10) while a straight pull still hooks (docs/catch_design.md).
-CATCH_SEAM_BELOW_FIST_CENTER = 0.03
 # (low, high) offset of the random start from the fist's front: above the arm (the opening hangs
 # ~0.18 m below the gripper), so that starts range from passing under the fist to missing over it.
 # Starts whose hanging sleeve would touch the arm are redrawn (DressingEnv._draw_start).
@@ -58,7 +54,7 @@ class TrialFlags:
 
     safety_stop: torch.Tensor  # |F| at the gripper above the env's force limit
     sim_error: torch.Tensor  # the cloth diverged
-    gripper_collision: torch.Tensor  # the gripper, or the seam it holds, touched the arm
+    gripper_collision: torch.Tensor  # the gripper itself touched the arm
     out_of_reach: torch.Tensor  # the gripper left the env's workspace box
     arm_in_sleeve: torch.Tensor  # the arm passes through the opening
     seam_passed_elbow: torch.Tensor  # latched since the reset (:func:`seam_passed_elbow`)
@@ -136,13 +132,10 @@ class FullArm(Scenario):
 
 class Catch(Scenario):
     """The paper's catch scenario: success when the gripper reaches the elbow's X cleanly with
-    the arm in the sleeve; reaching it ends the trial. The bottom seam starts
-    :data:`CATCH_SEAM_BELOW_FIST_CENTER` below the fist's centre, so a straight pull hooks it."""
+    the arm in the sleeve; reaching it ends the trial."""
 
     def start_position(self, arm, rim_drop, generator):
-        return fist_front(arm) + torch.tensor(
-            [-START_GAP, 0.0, rim_drop - CATCH_SEAM_BELOW_FIST_CENTER], dtype=torch.float64
-        )
+        return fist_front(arm) + torch.tensor([-START_GAP, 0.0, rim_drop], dtype=torch.float64)
 
     def evaluate(self, flags):
         # The paper's criterion (elbow's X reached under 10 N) plus the arm in the sleeve: a

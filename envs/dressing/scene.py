@@ -42,8 +42,8 @@ class DressingScene:
     Example:
         >>> scene = DressingScene(Anthropometry())
         >>> a, b, r = scene.colliders()
-        >>> a.shape, r.shape  # six arm capsules and the knuckle ridge's four
-        (torch.Size([10, 3]), torch.Size([10]))
+        >>> a.shape, r.shape
+        (torch.Size([6, 3]), torch.Size([6]))
         >>> scene.set_gripper_pose(torch.tensor([-0.2, 0.0, 0.15]), 0.0)
     """
 
