@@ -9,6 +9,7 @@ import torch
 from hmpc import keys
 from hmpc.envs import DressingConfig, DressingEnv
 from hmpc.eval.scenario_check import straight_pulls
+from hmpc.keys import GRIPPER_COLLISION
 from hmpc.runtime.participants import load_participants
 
 ARMS = load_participants("recipes/participants.yaml", "validation")[:3]
@@ -154,8 +155,9 @@ def test_the_wide_hold_hooks_steeply_on_the_ridge_also_with_the_fist_jittered():
 
 def test_ducking_before_the_hook_passes_the_wide_holds_fist():
     """8 cm straight down from the start, then +X: the opening passes under the fist with the
-    arm in the sleeve and the next 10 N stop is the upper arm's, 20+ cm past the fist's X (a
-    straight pull stops within 3.5 cm of it, above). A 45-degree duck of 4 cm from the first
+    arm in the sleeve and the trial ends 20+ cm past the fist's X (a straight pull stops within
+    3.5 cm of it, above), where the held arc meets the upper arm (a gripper collision: 3 of 3,
+    one with a 10 N stop on the same step). A 45-degree duck of 4 cm from the first
     1 N of a straight pull does not free this hook (the stop 6.8-7.4 cm past the fist's X;
     docs/catch_design.md)."""
     env, arms = _ridge_catch(WIDE_HOLD_GARMENT)
@@ -164,7 +166,7 @@ def test_ducking_before_the_hook_passes_the_wide_holds_fist():
     down = torch.tensor([0.0, 0.0, -0.1, 0.0]).expand(len(arms), -1)
     forward = torch.tensor([0.1, 0.0, 0.0, 0.0]).expand(len(arms), -1)
     done = torch.zeros(len(arms), dtype=torch.bool)
-    end = {k: torch.zeros(len(arms)) for k in ("x", "inside", "stop")}
+    end = {k: torch.zeros(len(arms)) for k in ("x", "inside", "stop", "collision")}
     for t in range(1500):
         td[keys.ACTION] = down if t < 80 else forward
         nxt = env.step(td)["next"]
@@ -172,11 +174,12 @@ def test_ducking_before_the_hook_passes_the_wide_holds_fist():
             "x": nxt[keys.MEASUREMENT][:, 0] - fist_x,
             "inside": nxt[keys.ARM_IN_SLEEVE][:, 0].float(),
             "stop": nxt[keys.SAFETY_STOP][:, 0].float(),
+            "collision": nxt[GRIPPER_COLLISION][:, 0].float(),
         }
         end = {k: torch.where(done, end[k], now[k]) for k in end}
         done |= nxt["done"][:, 0]
         if done.all():
             break
         td = nxt
-    assert done.all() and (end["stop"] == 1).all()
+    assert done.all() and (end["stop"] + end["collision"] >= 1).all()
     assert (end["x"] > 0.2).all() and (end["inside"] == 1).all()

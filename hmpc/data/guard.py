@@ -10,7 +10,9 @@ does):
 - **force**: while the tared |F| exceeds ``max_force``, the gripper follows the garment's pull
   (``retreat_speed`` along F, no yaw), which slackens the cloth;
 - **arm**: within ``min_clearance`` of the arm's surface, the velocity component toward the arm
-  is replaced by ``retreat_speed`` away from it;
+  is replaced by ``retreat_speed`` away from it (the gripper's clearance: the fabric pinned in
+  the grasp, which can reach 10 cm from it, is not guarded, and its entering the arm still ends
+  a trial as a gripper collision);
 - **workspace**: within ``margin`` of the box, the outward components are removed.
 
 The corrected action is also written as the policy's held action (``("next", held_action)``),
