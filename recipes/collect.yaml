@@ -25,6 +25,8 @@ candidates: {from: recipes/mpc.yaml}   # the planner's 28, defined once in the M
 guard:                    # hmpc.data.guard.ExplorationGuard (null: unguarded random actions)
   max_force: 12.0         # N: above it the gripper follows the garment's pull (limit: 20 N)
   min_clearance: 0.045    # m from the arm's surface (the gripper collides at 0.02 m)
+  min_held_clearance: null  # m: the fabric pinned in the grasp kept this far off too (null: the
+                          # gripper only, as the shipped data; 0.04 for a wide hold, docs/catch_design.md)
   retreat_speed: 0.1      # m/s, away from the snag or the arm
   margin: 0.05            # m inside the env's workspace box: no outward motion
 env:                      # hmpc.envs.DressingConfig fields

@@ -92,6 +92,19 @@ def test_guard_keeps_the_gripper_off_the_arm():
     assert first > 150 or not guarded["next", GRIPPER_COLLISION].any()
 
 
+def test_guard_keeps_the_held_fabric_off_the_arm_too():
+    """With ``min_held_clearance`` the same path keeps the pinned fabric off the arm as well:
+    no collision of the hold (which, unguarded, meets the fist from below), held clearance and
+    the gripper's both kept."""
+    down = [0.1, 0.0, -0.1, 0.0]
+    guarded = _pull("full_arm", down, _guard(min_held_clearance=0.02), 250)
+    assert not guarded["next", GRIPPER_COLLISION].any()
+    assert guarded["next", keys.HELD_CLEARANCE].min() > 0.0
+    assert guarded["next", keys.ARM_CLEARANCE].min() > GRIPPER_CLEARANCE
+    with pytest.raises(ValueError, match="min_held_clearance"):
+        _guard(min_held_clearance=0.0)
+
+
 def test_guard_backs_off_a_catch_below_its_force():
     # The catch start hooks the seam on the fist; unguarded, |F| passes 10 N (the stop).
     forward = [0.1, 0.0, 0.0, 0.0]

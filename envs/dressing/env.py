@@ -233,6 +233,8 @@ class DressingEnv(EnvBase):
                 keys.SEAM_POSITION: vec(3),
                 keys.ARM_CLEARANCE: vec(1),
                 keys.ARM_NORMAL: vec(3),
+                keys.HELD_CLEARANCE: vec(1),
+                keys.HELD_NORMAL: vec(3),
                 keys.ARM_IN_SLEEVE: flag(),
                 keys.SIM_ERROR: flag(),
                 keys.SAFETY_STOP: flag(),
@@ -433,8 +435,17 @@ class DressingEnv(EnvBase):
         fresh[keys.SEAM_POSITION] = self._x[self._rim].mean(0)
         clearance, normal = self._colliders.signed_distance(self._pos[None])
         fresh[keys.ARM_CLEARANCE], fresh[keys.ARM_NORMAL] = clearance.T, normal[0]
+        fresh[keys.HELD_CLEARANCE], fresh[keys.HELD_NORMAL] = self._held_clearance()
         self._obs = torch.where(m[:, None], fresh, self._obs)
         return self._obs.clone()
+
+    def _held_clearance(self) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, 1) the least distance from the pinned (held) vertices to the arm's surface, and
+        (B, 3) the unit normal there: the held fabric moves rigidly with the gripper."""
+        sdf, normal = self._colliders.signed_distance(self._x[self._held])  # (P, B), (P, B, 3)
+        nearest = sdf.argmin(0)
+        b = torch.arange(sdf.shape[1], device=sdf.device)
+        return sdf[nearest, b][:, None], normal[nearest, b]
 
     def _set_seed(self, seed: int | None) -> None:
         self._generator.manual_seed(0 if seed is None else seed)
@@ -488,8 +499,8 @@ class DressingEnv(EnvBase):
         high = torch.tensor(cfg.workspace_high, device=self.device)
         out_of_reach = ((self._pos < low) | (self._pos > high)).any(-1)
         grip_sdf, grip_normal = self._colliders.signed_distance(self._pos[None])
-        hold_sdf, _ = self._colliders.signed_distance(self._x[self._held])
-        collision = (grip_sdf[0] < GRIPPER_CLEARANCE) | (hold_sdf.amin(0) < HOLD_CLEARANCE)
+        held_clearance, held_normal = self._held_clearance()
+        collision = (grip_sdf[0] < GRIPPER_CLEARANCE) | (held_clearance[:, 0] < HOLD_CLEARANCE)
         complete = inside & (progress >= self._shoulder_arc - self._shoulder_r)
         reached = self._pos[:, 0] >= self._elbow_x
         self._passed |= seam_passed_elbow(progress, inside, self._elbow_arc, self._elbow_r)
@@ -519,6 +530,8 @@ class DressingEnv(EnvBase):
                 keys.SEAM_POSITION: torch.nan_to_num(rim.mean(1)),
                 keys.ARM_CLEARANCE: grip_sdf.T,
                 keys.ARM_NORMAL: grip_normal[0],
+                keys.HELD_CLEARANCE: held_clearance,
+                keys.HELD_NORMAL: held_normal,
                 keys.ARM_IN_SLEEVE: col(inside),
                 keys.SIM_ERROR: col(sim_error),
                 keys.SAFETY_STOP: col(safety),

@@ -10,9 +10,10 @@ does):
 - **force**: while the tared |F| exceeds ``max_force``, the gripper follows the garment's pull
   (``retreat_speed`` along F, no yaw), which slackens the cloth;
 - **arm**: within ``min_clearance`` of the arm's surface, the velocity component toward the arm
-  is replaced by ``retreat_speed`` away from it (the gripper's clearance: the fabric pinned in
-  the grasp, which can reach 10 cm from it, is not guarded, and its entering the arm still ends
-  a trial as a gripper collision);
+  is replaced by ``retreat_speed`` away from it; with ``min_held_clearance`` set, the same for
+  the fabric pinned in the grasp (``held_clearance``, ``held_normal``), which moves with the
+  gripper and can reach 10 cm from it (a wide hold's 21 cm arc): its entering the arm ends a
+  trial as a gripper collision;
 - **workspace**: within ``margin`` of the box, the outward components are removed.
 
 The corrected action is also written as the policy's held action (``("next", held_action)``),
@@ -54,6 +55,7 @@ class ExplorationGuard(TensorDictModuleBase):
         workspace_low: Sequence[float],
         workspace_high: Sequence[float],
         margin: float,
+        min_held_clearance: float | None = None,
     ) -> None:
         super().__init__()
         if not (max_force > 0 and min_clearance > 0 and retreat_speed > 0 and margin >= 0):
@@ -61,11 +63,19 @@ class ExplorationGuard(TensorDictModuleBase):
                 "ExplorationGuard: max_force, min_clearance and retreat_speed must be > 0, "
                 f"margin >= 0; got {max_force}, {min_clearance}, {retreat_speed}, {margin}"
             )
+        if min_held_clearance is not None and not min_held_clearance > 0:
+            raise ValueError(
+                "ExplorationGuard: min_held_clearance must be > 0 or None, got "
+                f"{min_held_clearance}"
+            )
         self.max_force, self.min_clearance = max_force, min_clearance
         self.retreat_speed, self.margin = retreat_speed, margin
+        self.min_held_clearance = min_held_clearance
         self.register_buffer("low", torch.tensor(workspace_low, dtype=torch.float32))
         self.register_buffer("high", torch.tensor(workspace_high, dtype=torch.float32))
         self.in_keys = [keys.MEASUREMENT, keys.ACTION, keys.ARM_CLEARANCE, keys.ARM_NORMAL]
+        if min_held_clearance is not None:
+            self.in_keys += [keys.HELD_CLEARANCE, keys.HELD_NORMAL]
         self.out_keys = [keys.ACTION, GUARDED, ("next", keys.HELD_ACTION)]
 
     @classmethod
@@ -88,12 +98,18 @@ class ExplorationGuard(TensorDictModuleBase):
         near_box = out_low | out_high
         v = torch.where(near_box, torch.zeros_like(v), v)
 
-        # Arm: replace the inward component by a retreat along the surface normal.
-        normal = tensordict.get(keys.ARM_NORMAL)
-        close = tensordict.get(keys.ARM_CLEARANCE) < self.min_clearance
-        inward = (v * normal).sum(-1, keepdim=True)
-        near_arm = close & (inward < self.retreat_speed)
-        v = torch.where(near_arm, v - inward * normal + self.retreat_speed * normal, v)
+        # Arm: replace the inward component by a retreat along the surface normal (of the
+        # gripper, then of the held fabric, which the gripper's motion carries along).
+        guards = [(keys.ARM_CLEARANCE, keys.ARM_NORMAL, self.min_clearance)]
+        if self.min_held_clearance is not None:
+            guards.append((keys.HELD_CLEARANCE, keys.HELD_NORMAL, self.min_held_clearance))
+        near_arm = torch.zeros_like(magnitude, dtype=torch.bool)
+        for clearance_key, normal_key, limit in guards:
+            normal = tensordict.get(normal_key)
+            inward = (v * normal).sum(-1, keepdim=True)
+            near = (tensordict.get(clearance_key) < limit) & (inward < self.retreat_speed)
+            v = torch.where(near, v - inward * normal + self.retreat_speed * normal, v)
+            near_arm |= near
 
         # Force: follow the garment's pull until it slackens.
         snagged = magnitude > self.max_force
