@@ -77,19 +77,23 @@ RIDGE = {"fingers": 1, "finger_radius": 0.015, "finger_wrap": 3.14, "finger_lift
 WIDE_HOLD_GARMENT = {"grasp_half_width": 5, "grasp_pad_stiffness": 100.0}
 
 
-def _ridge_catch(garment: dict) -> tuple[DressingEnv, list]:
-    """A catch env of the ARMS with the ridge fist, the seam 3 cm low and ``garment``."""
+def _ridge_arms() -> list:
+    """The ARMS with the ridge fist."""
     import dataclasses
 
-    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
+    return [dataclasses.replace(a, **RIDGE) for a in ARMS]
+
+
+def _ridge_design(garment: dict) -> dict:
+    """Simulator overrides: ``garment``, the ridge fist, the catch's seam 3 cm low."""
+    return {"garment": garment, "participant": RIDGE, "start_offset": [0.0, 0.0, -0.03]}
+
+
+def _ridge_catch(garment: dict) -> tuple[DressingEnv, list]:
+    """A noise-free catch env of the ridge arms in :func:`_ridge_design`."""
+    arms = _ridge_arms()
     config = DressingConfig.from_dict(
-        {
-            "scenario": "catch",
-            "velocity_noise": 0.0,
-            "garment": garment,
-            "participant": RIDGE,
-            "start_offset": [0.0, 0.0, -0.03],
-        }
+        {"scenario": "catch", "velocity_noise": 0.0, **_ridge_design(garment)}
     )
     env = DressingEnv(config, batch_size=len(arms))
     env.set_participants(arms)
@@ -140,10 +144,7 @@ def test_the_wide_hold_hooks_steeply_on_the_ridge_also_with_the_fist_jittered():
     """The eighth round's design: every straight pull (3 arms, and 3 more with Table I's +-1 cm
     fist jitter) hooks the fist, the load rising from 1 to 10 N within 3.5 cm of travel (2.3-3.1
     cm measured over 30 pulls; 0.2 s of foresight sees 2 cm), inside the strain bounds."""
-    import dataclasses
-
-    arms = [dataclasses.replace(a, **RIDGE) for a in ARMS]
-    env = {"garment": WIDE_HOLD_GARMENT, "participant": RIDGE, "start_offset": [0.0, 0.0, -0.03]}
+    arms, env = _ridge_arms(), _ridge_design(WIDE_HOLD_GARMENT)
     rows = straight_pulls("catch", arms, env=env) + straight_pulls(
         "catch", arms, env=env, jitter=0.01, seed=1
     )

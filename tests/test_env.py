@@ -484,6 +484,7 @@ def test_the_held_seam_driven_into_the_arm_is_a_gripper_collision_not_a_divergen
         td = env.step(td)["next"]
         assert float(td[keys.ARM_CLEARANCE]) > 0.1 and not bool(td[keys.SIM_ERROR])
         depths.append(float(env.arm_signed_distance()[0, held].min()))
+        assert float(td[keys.HELD_CLEARANCE]) == pytest.approx(depths[-1], abs=1e-6)
         collided.append(bool(td[GRIPPER_COLLISION][0, 0]))
     assert collided == [d < HOLD_CLEARANCE for d in depths]
     assert depths[0] > 0.01 and depths[-1] < -0.025

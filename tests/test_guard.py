@@ -88,8 +88,7 @@ def test_guard_keeps_the_gripper_off_the_arm():
     # The hold is not guarded: on this path, with the gripper held 5.9 cm below the fist, the
     # top of the pinned column (the gown strip pinned 10 cm above the grasp) meets the fist
     # from below, a gripper collision of the hold's (env.HOLD_CLEARANCE) late in the pull.
-    first = int(guarded["next", GRIPPER_COLLISION][0, :, 0].float().argmax())
-    assert first > 150 or not guarded["next", GRIPPER_COLLISION].any()
+    assert not guarded["next", GRIPPER_COLLISION][0, :151].any()
 
 
 def test_guard_keeps_the_held_fabric_off_the_arm_too():

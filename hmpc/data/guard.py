@@ -68,14 +68,17 @@ class ExplorationGuard(TensorDictModuleBase):
                 "ExplorationGuard: min_held_clearance must be > 0 or None, got "
                 f"{min_held_clearance}"
             )
-        self.max_force, self.min_clearance = max_force, min_clearance
-        self.retreat_speed, self.margin = retreat_speed, margin
-        self.min_held_clearance = min_held_clearance
+        self.max_force, self.retreat_speed, self.margin = max_force, retreat_speed, margin
         self.register_buffer("low", torch.tensor(workspace_low, dtype=torch.float32))
         self.register_buffer("high", torch.tensor(workspace_high, dtype=torch.float32))
-        self.in_keys = [keys.MEASUREMENT, keys.ACTION, keys.ARM_CLEARANCE, keys.ARM_NORMAL]
+        # (clearance key, normal key, limit): the gripper's, then the held fabric's if guarded
+        self._clearances = [(keys.ARM_CLEARANCE, keys.ARM_NORMAL, min_clearance)]
         if min_held_clearance is not None:
-            self.in_keys += [keys.HELD_CLEARANCE, keys.HELD_NORMAL]
+            self._clearances.append((keys.HELD_CLEARANCE, keys.HELD_NORMAL, min_held_clearance))
+        self.in_keys = [keys.MEASUREMENT, keys.ACTION]
+        self.in_keys += [
+            k for clearance, normal, _ in self._clearances for k in (clearance, normal)
+        ]
         self.out_keys = [keys.ACTION, GUARDED, ("next", keys.HELD_ACTION)]
 
     @classmethod
@@ -100,11 +103,8 @@ class ExplorationGuard(TensorDictModuleBase):
 
         # Arm: replace the inward component by a retreat along the surface normal (of the
         # gripper, then of the held fabric, which the gripper's motion carries along).
-        guards = [(keys.ARM_CLEARANCE, keys.ARM_NORMAL, self.min_clearance)]
-        if self.min_held_clearance is not None:
-            guards.append((keys.HELD_CLEARANCE, keys.HELD_NORMAL, self.min_held_clearance))
         near_arm = torch.zeros_like(magnitude, dtype=torch.bool)
-        for clearance_key, normal_key, limit in guards:
+        for clearance_key, normal_key, limit in self._clearances:
             normal = tensordict.get(normal_key)
             inward = (v * normal).sum(-1, keepdim=True)
             near = (tensordict.get(clearance_key) < limit) & (inward < self.retreat_speed)
